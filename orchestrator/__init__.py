@@ -1,0 +1,1 @@
+"""Orchestrator: scenarios, design, virtual clock, launching, recording, log tools and CLI."""

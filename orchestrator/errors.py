@@ -1,0 +1,34 @@
+"""Exceptions of the orchestrator package: one base class, messages that name the bad value."""
+
+from __future__ import annotations
+
+
+class OrchestratorError(Exception):
+    """Base class of every error the orchestrator raises on purpose."""
+
+
+class ScenarioError(OrchestratorError):
+    """A scenario is invalid. Carries every problem found, not only the first.
+
+    Each problem is ``(field, value, expected)``; the message lists them one a line, e.g.
+    ``model.B: has 2 rows; expected 3 (the rows of A)``.
+    """
+
+    def __init__(self, problems: list[tuple[str, object, str]], source: str = "scenario") -> None:
+        self.problems = list(problems)
+        self.source = source
+        lines = [f"{source}: {len(self.problems)} problem(s):"]
+        for field, value, expected in self.problems:
+            shown = repr(value)
+            if len(shown) > 120:
+                shown = shown[:117] + "..."
+            lines.append(f"  {field} = {shown}: {expected}")
+        super().__init__("\n".join(lines))
+
+
+class RunError(OrchestratorError):
+    """A run failed: an agent died, hung, or answered something unexpected."""
+
+
+class LogError(OrchestratorError):
+    """An MCAP log cannot be read as a log of this tool."""
