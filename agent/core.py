@@ -1,0 +1,281 @@
+"""One agent's behaviour, independent of the transport: plant, observer, rule, and its reports.
+
+`AgentCore` is driven by decoded orchestrator commands and talks to its neighbours through a
+`Net` (Zenoh queries and publications in a process, direct calls in-process). Both transports run
+this very code, so their events are identical to the nanosecond.
+
+Between its own events the agent's trajectory is a function of the segment start (t_k, x~, E,
+p_i(t_k)) and t alone (see `agent.dynamics`): a neighbour's query reads it and never changes it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from . import triggering as trg
+from . import wire
+from .config import AgentConfig
+from .dynamics import Propagator
+from .errors import AgentError, WireError
+from .expressions import parse
+from .rules import CheckContext, EventContext, get_rule
+
+
+class Net(Protocol):
+    """The agent's view of its neighbours."""
+
+    def query(self, payloads: dict[int, bytes]) -> dict[int, bytes]:
+        """Send one query to each target j and return every reply, keyed by j."""
+
+    def publish(self, payload: bytes) -> None:
+        """Publish to all neighbours (monitored rules)."""
+
+    def collect(self, t_ns: int, senders: tuple[int, ...]) -> dict[int, bytes]:
+        """The publications of ``senders`` for check ``t_ns``, waiting for them if need be."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """Agent i between two of its events: held since ``t0_ns``; replaced whole, never mutated."""
+
+    t0_ns: int
+    xt0: np.ndarray          # x~ = x - h at t0
+    E0: np.ndarray           # E = x - x_hat at t0
+    p_held: np.ndarray       # p_i(t_k), the p in the control law (4)
+    p_before: np.ndarray     # the p held before t0 (what a same-instant sample query reports)
+    u_c: np.ndarray          # alpha K p_i(t_k)
+    eps_k: np.ndarray        # eps_i(t_k), for the stale reading of (14)
+
+
+class AgentCore:
+    """Agent ``cfg.agent_id``: answers state queries, runs its events, buffers its report."""
+
+    def __init__(self, cfg: AgentConfig) -> None:
+        self.cfg = cfg
+        self.id = cfg.agent_id
+        self.run = cfg.run
+        self.rule = get_rule(cfg.rule)(cfg)
+        self.mode = self.rule.mode
+        self.prop = Propagator(cfg.A, cfg.B, cfg.C, cfg.G, cache_size=16384)
+        self.h_exprs = tuple(parse(s) for s in cfg.formation)
+        self.neighbour_ids = tuple(j for j, _ in cfg.neighbours)
+        self.weights = dict(cfg.neighbours)
+        n, m = cfg.n, cfg.B.shape[1]
+        h0 = self.h(self.id, 0)
+        zeros = np.zeros(n)
+        self.seg = Segment(0, cfg.x0 - h0, cfg.x0 - cfg.xhat0, zeros, zeros, np.zeros(m),
+                           cfg.C @ (cfg.x0 - cfg.xhat0))
+        self.started = False            # the initial sample at t = 0 has been taken
+        self.pending_condition = trg.COND_INIT
+        self.next_ns = 0
+        self.next_grid_ns = 0
+        self._pending_event: list | None = None
+        self._phase1: dict[int, wire.StateReply] = {}
+        self._check: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.events: list[list] = []
+        self.messages: list[list] = []
+        self.telemetry: list[list] = []
+
+    # ----------------------------------------------------------------- state
+    def h(self, i: int, t_ns: int) -> np.ndarray:
+        """h_i(t) from the formation expressions."""
+        t = t_ns / 1e9
+        N = self.cfg.n_agents
+        return np.array([e.evaluate(t, i, N) for e in self.h_exprs])
+
+    def state_at(self, t_ns: int, seg: Segment | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(x~, E) at ``t_ns`` in segment ``seg`` (default: the current one)."""
+        seg = seg or self.seg
+        if t_ns < seg.t0_ns:
+            raise WireError(f"agent {self.id}: state at t = {t_ns} ns requested, but its segment "
+                            f"starts at {seg.t0_ns} ns (stale virtual time)")
+        return self.prop.propagate(seg.xt0, seg.E0, seg.u_c, t_ns - seg.t0_ns)
+
+    def _observed(self, t_ns: int, seg: Segment | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(x, x_hat, z, E) at t: x = x~ + h, x_hat = x - E, z = x_hat - h."""
+        xt, E = self.state_at(t_ns, seg)
+        h = self.h(self.id, t_ns)
+        x = xt + h
+        x_hat = x - E
+        return x, x_hat, x_hat - h, E
+
+    def _own(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(x~, E, x_hat, z) of this agent at t; z = x_hat - h, as a neighbour computes it."""
+        xt, E = self.state_at(t_ns)
+        h = self.h(self.id, t_ns)
+        x_hat = (xt + h) - E
+        return xt, E, x_hat, x_hat - h
+
+    # ----------------------------------------------------------------- serving neighbours
+    def serve(self, payload: bytes) -> bytes:
+        """Answer a neighbour's `StateQuery`. Reads the current segment once (thread-safe)."""
+        q = wire.decode(payload, wire.StateQuery, run=self.run)
+        if q.target != self.id:
+            raise WireError(f"agent {self.id} got a query for agent {q.target}")
+        if q.sender not in self.weights:
+            raise WireError(f"agent {self.id} got a query from agent {q.sender}, not a neighbour")
+        seg = self.seg
+        if q.phase == wire.PHASE_SCHEDULE:
+            return wire.StateReply(self.run, q.t_ns, self.id, [], [], seg.p_held.tolist()).encode()
+        if q.phase != wire.PHASE_SAMPLE:
+            raise WireError(f"unknown query phase {q.phase}")
+        _, x_hat, _, E = self._observed(q.t_ns, seg)
+        p = seg.p_before if seg.t0_ns == q.t_ns and self.started else seg.p_held
+        return wire.StateReply(self.run, q.t_ns, self.id, x_hat.tolist(),
+                               (self.cfg.C @ E).tolist(), p.tolist()).encode()
+
+    # ----------------------------------------------------------------- telemetry
+    def _telemetry_until(self, t_ns: int, inclusive: bool = False) -> None:
+        """Grid samples in [next_grid, t) (or up to t inclusive) from the current segment."""
+        rec = self.cfg.record_ns
+        seg = self.seg
+        while self.next_grid_ns < t_ns or (inclusive and self.next_grid_ns == t_ns):
+            g = self.next_grid_ns
+            if g > self.cfg.horizon_ns:
+                break
+            x, x_hat, z, E = self._observed(g, seg)
+            self.telemetry.append([g, x.tolist(), x_hat.tolist(), z.tolist(), seg.p_held.tolist(),
+                                   (self.cfg.C @ E).tolist()])
+            self.next_grid_ns = g + rec
+
+    # ----------------------------------------------------------------- events
+    def _resample(self, t_ns: int, xt: np.ndarray, E: np.ndarray, p: np.ndarray, eps: np.ndarray,
+                  condition: str) -> list:
+        """Start a new segment at t with p_i(t_k) = p; return the event record (next filled later)."""
+        old = self.seg
+        norm_e = trg.norm(old.p_held - p)
+        self.seg = Segment(t_ns, xt, E, p, old.p_held, self.cfg.alpha * (self.cfg.K @ p), eps)
+        self.started = True
+        return [t_ns, condition, trg.norm(p), norm_e, trg.norm(eps), -1, {}]
+
+    def _z_of(self, j: int, t_ns: int, x_hat_j: list) -> np.ndarray:
+        return np.array(x_hat_j) - self.h(j, t_ns)
+
+    def _check_reply(self, j: int, t_ns: int, data: bytes, sample: bool) -> wire.StateReply:
+        r = wire.decode(data, wire.StateReply, run=self.run)
+        n, q = self.cfg.n, self.cfg.C.shape[0]
+        if r.sender != j or r.t_ns != t_ns:
+            raise WireError(f"agent {self.id}: reply from agent {r.sender} for t = {r.t_ns} ns; "
+                            f"expected agent {j} at {t_ns} ns")
+        if len(r.p) != n or (sample and (len(r.x_hat) != n or len(r.eps) != q)):
+            raise WireError(f"agent {self.id}: reply from agent {j} has vectors of the wrong size")
+        return r
+
+    def _query(self, t_ns: int, targets: tuple[int, ...], phase: int, net: Net) -> dict[int, wire.StateReply]:
+        payloads = {j: wire.StateQuery(self.run, t_ns, self.id, j, phase).encode() for j in targets}
+        raw = net.query(payloads)
+        out = {}
+        for j in targets:
+            if j not in raw:
+                raise AgentError(f"agent {self.id}: no reply from neighbour {j} at t = {t_ns} ns")
+            out[j] = self._check_reply(j, t_ns, raw[j], phase == wire.PHASE_SAMPLE)
+            self.messages.append([t_ns, self.id, j, wire.KIND_QUERY, len(payloads[j])])
+            self.messages.append([t_ns, j, self.id, wire.KIND_REPLY, len(raw[j])])
+        return out
+
+    def grant(self, t_ns: int, cotriggered: list[int], net: Net) -> None:
+        """A scheduled rule's event at t: sample p_i with one query per neighbour, then schedule
+        (or wait for `schedule` when neighbours sample at the same instant)."""
+        if self.mode != "scheduled":
+            raise AgentError(f"agent {self.id}: grant for a {self.mode} rule")
+        if t_ns != self.next_ns:
+            raise AgentError(f"agent {self.id}: granted t = {t_ns} ns, but its next instant is {self.next_ns} ns")
+        self._telemetry_until(t_ns)
+        xt, E, _, z_i = self._own(t_ns)
+        replies = self._query(t_ns, self.neighbour_ids, wire.PHASE_SAMPLE, net)
+        p = trg.combined_measurement(
+            z_i, ((self.weights[j], self._z_of(j, t_ns, replies[j].x_hat)) for j in self.neighbour_ids))
+        eps = self.cfg.C @ E
+        self._pending_event = self._resample(t_ns, xt, E, p, eps, self.pending_condition)
+        self._phase1 = replies
+        if not cotriggered:
+            self._schedule(t_ns)
+
+    def schedule(self, t_ns: int, cotriggered: list[int], net: Net) -> None:
+        """Second phase at a same-instant event: fresh p_j from the neighbours that also sampled."""
+        if self._pending_event is None or self._pending_event[0] != t_ns:
+            raise AgentError(f"agent {self.id}: schedule at t = {t_ns} ns without a sample there")
+        bad = [j for j in cotriggered if j not in self.weights]
+        if bad:
+            raise AgentError(f"agent {self.id}: schedule names non-neighbours {bad}")
+        fresh = self._query(t_ns, tuple(sorted(cotriggered)), wire.PHASE_SCHEDULE, net)
+        for j, r in fresh.items():
+            old = self._phase1[j]
+            self._phase1[j] = wire.StateReply(old.run, old.t_ns, old.sender, old.x_hat, old.eps, r.p)
+        self._schedule(t_ns)
+
+    def _schedule(self, t_ns: int) -> None:
+        seg = self.seg
+        nbrs = tuple((j, self.weights[j], np.array(self._phase1[j].p), np.array(self._phase1[j].eps))
+                     for j in self.neighbour_ids)
+        ctx = EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, nbrs)
+        d = self.rule.next_instant(ctx)
+        step = trg.seconds_to_step_ns(d.dt, self.cfg.horizon_ns + 1)
+        self.next_ns = t_ns + step
+        self.pending_condition = d.condition
+        ev = self._pending_event
+        assert ev is not None
+        ev[5] = self.next_ns
+        ev[6] = {k: (float(v) if math.isfinite(v) else -1.0) for k, v in d.details.items()}
+        self.events.append(ev)
+        self._pending_event = None
+        self._phase1 = {}
+
+    # ----------------------------------------------------------------- monitored rules
+    def begin_check(self, t_ns: int) -> bytes:
+        """A monitoring check at t: publish x_hat_i(t) to the neighbours (returns the payload)."""
+        self._telemetry_until(t_ns)
+        xt, E, x_hat, z = self._own(t_ns)
+        self._check = (t_ns, xt, E, z)
+        payload = wire.Estimate(self.run, t_ns, self.id, x_hat.tolist()).encode()
+        for j in self.neighbour_ids:
+            self.messages.append([t_ns, self.id, j, wire.KIND_PUBLICATION, len(payload)])
+        return payload
+
+    def end_check(self, t_ns: int, received: dict[int, bytes]) -> None:
+        """Evaluate the rule with the neighbours' fresh estimates; resample when it fires."""
+        assert self._check is not None and self._check[0] == t_ns
+        _, xt, E, z_i = self._check
+        zs = []
+        for j in self.neighbour_ids:
+            if j not in received:
+                raise AgentError(f"agent {self.id}: no estimate from neighbour {j} at t = {t_ns} ns")
+            m = wire.decode(received[j], wire.Estimate, run=self.run)
+            if m.sender != j or m.t_ns != t_ns or len(m.x_hat) != self.cfg.n:
+                raise WireError(f"agent {self.id}: estimate from {m.sender} at {m.t_ns} ns; "
+                                f"expected agent {j} at {t_ns} ns with {self.cfg.n} components")
+            zs.append((self.weights[j], self._z_of(j, t_ns, m.x_hat)))
+        p = trg.combined_measurement(z_i, zs)
+        eps = self.cfg.C @ E
+        if not self.started:
+            ev = self._resample(t_ns, xt, E, p, eps, trg.COND_INIT)
+        else:
+            seg = self.seg
+            v = self.rule.check(CheckContext(self.cfg, t_ns, p, seg.p_held, eps, seg.eps_k))
+            if v.condition is None:
+                self._check = None
+                return
+            ev = self._resample(t_ns, xt, E, p, eps, v.condition)
+            ev[6] = {k: float(x) for k, x in v.details.items()}
+        self.events.append(ev)
+        self._check = None
+
+    def checks(self, t0_ns: int, t1_ns: int) -> range:
+        """The monitoring checks of a window: multiples of the period in [t0, t1)."""
+        h = self.cfg.monitor_ns
+        first = -(-t0_ns // h) * h
+        return range(first, min(t1_ns, self.cfg.horizon_ns), h)
+
+    # ----------------------------------------------------------------- reports
+    def finish(self, t_ns: int) -> None:
+        self._telemetry_until(t_ns, inclusive=True)
+
+    def take_report(self, error: str | None = None) -> bytes:
+        rep = wire.Report(self.run, self.id, error, self.next_ns if self.mode == "scheduled" else -1,
+                          self.events, self.messages, self.telemetry)
+        self.events, self.messages, self.telemetry = [], [], []
+        return rep.encode()

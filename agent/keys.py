@@ -1,0 +1,18 @@
+"""Zenoh key expressions of a run. Every key is built here, nowhere else."""
+
+from __future__ import annotations
+
+
+def key(run: str, agent: int | str, what: str) -> str:
+    """``cosim/<run>/agent/<i>/<what>``: ``state`` (queryable), ``ctl`` (commands), ``est`` (ET)."""
+    return f"cosim/{run}/agent/{agent}/{what}"
+
+
+def alive(run: str, agent: int | str) -> str:
+    """Liveliness token of an agent; ``alive(run, '*')`` matches every agent of the run."""
+    return f"cosim/{run}/alive/{agent}"
+
+
+def replay(run: str, channel: str) -> str:
+    """Where `replay --publish` republishes a recorded channel (``/agent_3/event`` -> ``.../agent_3/event``)."""
+    return f"cosim/{run}/replay/{channel.strip('/')}"

@@ -1,0 +1,242 @@
+"""Wire format: one frozen dataclass per message kind, msgpack-encoded as ``[tag, field, ...]``.
+
+Everything received is decoded by `decode`, which checks the tag, the number of fields and every
+field's type before a message object exists; a malformed payload raises `WireError` and is never
+executed. Float vectors travel as msgpack float64, so a round trip is exact and the in-process and
+Zenoh transports compute bit-identical results.
+
+Agent-to-agent kinds (counted as messages): `StateQuery`, `StateReply`, `Estimate`.
+Orchestrator commands and their `Report` are control traffic, counted apart.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import msgpack
+
+from .errors import WireError
+
+# Phases of a self-triggered state query (DESIGN.md, "Same instant"): at a grant the agent samples
+# (x_hat_j, eps_j, and p_j as held *before* any sampling at t); when neighbours sampled at the same
+# instant it asks them again, after every agent sampled, for the p_j they now hold.
+PHASE_SAMPLE = 0
+PHASE_SCHEDULE = 1
+
+# Message kinds as recorded in the log.
+KIND_QUERY = "query"
+KIND_REPLY = "reply"
+KIND_PUBLICATION = "publication"
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check(kind: str, v: Any) -> bool:
+    if kind == "str":
+        return isinstance(v, str) and len(v) <= 256
+    if kind == "int":
+        return _is_int(v)
+    if kind == "nat":
+        return _is_int(v) and v >= 0
+    if kind == "bool":
+        return isinstance(v, bool)
+    if kind == "floats":
+        return isinstance(v, list) and len(v) <= 4096 and all(
+            isinstance(x, float) and math.isfinite(x) for x in v)
+    if kind == "ints":
+        return isinstance(v, list) and len(v) <= 65536 and all(_is_int(x) for x in v)
+    if kind == "list":
+        return isinstance(v, list)
+    if kind == "map":
+        return isinstance(v, dict)
+    if kind == "opt_str":
+        return v is None or isinstance(v, str)
+    raise AssertionError(kind)
+
+
+class Message:
+    """Base of wire messages: subclasses are frozen dataclasses with TAG and SPEC."""
+
+    TAG: ClassVar[int]
+    SPEC: ClassVar[tuple[str, ...]]
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, *(getattr(self, f.name) for f in fields(self))],  # type: ignore[arg-type]
+                             use_bin_type=True)
+
+
+_REGISTRY: dict[int, type[Message]] = {}
+
+
+def _register(cls: type[Message]) -> type[Message]:
+    assert cls.TAG not in _REGISTRY
+    assert len(cls.SPEC) == len(fields(cls)), cls  # type: ignore[arg-type]
+    _REGISTRY[cls.TAG] = cls
+    return cls
+
+
+@_register
+@dataclass(frozen=True)
+class StateQuery(Message):
+    """Agent ``sender`` asks agent ``target`` for its state at virtual time ``t_ns``."""
+
+    TAG: ClassVar[int] = 1
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "int", "int", "nat")
+    run: str
+    t_ns: int
+    sender: int
+    target: int
+    phase: int
+
+
+@_register
+@dataclass(frozen=True)
+class StateReply(Message):
+    """x_hat_j(t), eps_j(t) (empty in the schedule phase) and the p_j agent j holds."""
+
+    TAG: ClassVar[int] = 2
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "int", "floats", "floats", "floats")
+    run: str
+    t_ns: int
+    sender: int
+    x_hat: list
+    eps: list
+    p: list
+
+
+@_register
+@dataclass(frozen=True)
+class Estimate(Message):
+    """Event-triggered baseline: agent ``sender`` publishes x_hat at a monitoring check."""
+
+    TAG: ClassVar[int] = 3
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "int", "floats")
+    run: str
+    t_ns: int
+    sender: int
+    x_hat: list
+
+
+@_register
+@dataclass(frozen=True)
+class Init(Message):
+    """Orchestrator -> agent: the agent's whole configuration (see `agent.config.AgentConfig`)."""
+
+    TAG: ClassVar[int] = 10
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "map")
+    run: str
+    config: dict
+
+
+@_register
+@dataclass(frozen=True)
+class Grant(Message):
+    """Self-scheduled rules: run your event at ``t_ns``. ``cotriggered`` lists the neighbours that
+    sample at the same instant; when it is not empty the agent only samples and waits for a
+    `Schedule` (all sample, then all schedule)."""
+
+    TAG: ClassVar[int] = 11
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "ints")
+    run: str
+    t_ns: int
+    cotriggered: list
+
+
+@_register
+@dataclass(frozen=True)
+class Schedule(Message):
+    """Second phase of a same-instant event: ask ``cotriggered`` again for p_j, then schedule."""
+
+    TAG: ClassVar[int] = 12
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "ints")
+    run: str
+    t_ns: int
+    cotriggered: list
+
+
+@_register
+@dataclass(frozen=True)
+class Window(Message):
+    """Monitored rules: run the checks at t0_ns, t0_ns + h, ... below t1_ns."""
+
+    TAG: ClassVar[int] = 13
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "nat")
+    run: str
+    t0_ns: int
+    t1_ns: int
+
+
+@_register
+@dataclass(frozen=True)
+class Finish(Message):
+    """End of the run at the horizon: deliver the remaining telemetry up to ``t_ns`` inclusive."""
+
+    TAG: ClassVar[int] = 14
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat")
+    run: str
+    t_ns: int
+
+
+@_register
+@dataclass(frozen=True)
+class Stop(Message):
+    """Leave: close the session and exit."""
+
+    TAG: ClassVar[int] = 15
+    SPEC: ClassVar[tuple[str, ...]] = ("str",)
+    run: str
+
+
+@_register
+@dataclass(frozen=True)
+class Report(Message):
+    """Agent -> orchestrator, the answer to every command.
+
+    ``events``: [t_ns, condition, ||p||, ||e||, ||eps||, next_ns, T1, T2] (next_ns, T1, T2 are -1
+    for monitored rules); ``messages``: [t_ns, sender, receiver, kind, bytes] for every message
+    this agent's action put on the wire; ``telemetry``: [t_ns, x, x_hat, z, p_held, eps] on the
+    recording grid; ``next_ns``: the agent's next instant (-1 when it has none).
+    """
+
+    TAG: ClassVar[int] = 20
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "int", "opt_str", "int", "list", "list", "list")
+    run: str
+    agent: int
+    error: str | None
+    next_ns: int
+    events: list
+    messages: list
+    telemetry: list
+
+
+def decode(data: bytes, expected: type[Message] | tuple[type[Message], ...] | None = None,
+           run: str | None = None) -> Message:
+    """Decode and validate one payload; `WireError` says what is wrong with it."""
+    try:
+        obj = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise WireError(f"payload of {len(data)} bytes is not msgpack: {exc}") from None
+    if not isinstance(obj, list) or not obj or not _is_int(obj[0]):
+        raise WireError(f"payload is not a [tag, ...] array: {type(obj).__name__}")
+    cls = _REGISTRY.get(obj[0])
+    if cls is None:
+        raise WireError(f"unknown message tag {obj[0]}")
+    if expected is not None:
+        exp = expected if isinstance(expected, tuple) else (expected,)
+        if cls not in exp:
+            names = ", ".join(c.__name__ for c in exp)
+            raise WireError(f"got a {cls.__name__}; expected {names}")
+    values = obj[1:]
+    if len(values) != len(cls.SPEC):
+        raise WireError(f"{cls.__name__} has {len(values)} fields; expected {len(cls.SPEC)}")
+    for f, kind, v in zip(fields(cls), cls.SPEC, values):  # type: ignore[arg-type]
+        if not _check(kind, v):
+            raise WireError(f"{cls.__name__}.{f.name} = {str(v)[:60]!r}: expected {kind}")
+    msg = cls(*values)
+    if run is not None and getattr(msg, "run", run) != run:
+        raise WireError(f"{cls.__name__} is for run {msg.run!r}; this is run {run!r}")  # type: ignore[attr-defined]
+    return msg
