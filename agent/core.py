@@ -61,6 +61,7 @@ class AgentCore:
         self.rule = get_rule(cfg.rule)(cfg)
         self.mode = self.rule.mode
         self.prop = Propagator(cfg.A, cfg.B, cfg.C, cfg.G, cache_size=16384)
+        self.prop.maps(1)  # imports scipy's expm now, not inside the first neighbour query
         self.h_exprs = tuple(parse(s) for s in cfg.formation)
         self.neighbour_ids = tuple(j for j, _ in cfg.neighbours)
         self.weights = dict(cfg.neighbours)

@@ -10,6 +10,7 @@ It never reads wall-clock time for the model; timeouts only guard against dead p
 from __future__ import annotations
 
 import argparse
+import queue
 import sys
 import threading
 
@@ -125,11 +126,13 @@ def serve(connect: str, run: str, agent_id: int, timeout: float = 10.0) -> int:
     declared: list = []
     try:
         declared.append(session.declare_queryable(keys.key(run, agent_id, "state"), net.on_state_query))
-        ctl = session.declare_queryable(keys.key(run, agent_id, "ctl"))
-        declared.append(ctl)
+        commands: queue.SimpleQueue = queue.SimpleQueue()
+        # A callback that hands the query to this thread: a blocking zenoh `recv()` here would
+        # keep the neighbours' state queries (served on Zenoh's threads) waiting.
+        declared.append(session.declare_queryable(keys.key(run, agent_id, "ctl"), commands.put))
         declared.append(session.liveliness().declare_token(keys.alive(run, agent_id)))
         while not rt.stopped:
-            query = ctl.recv()
+            query = commands.get()
             with query:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 had_core = rt.core is not None

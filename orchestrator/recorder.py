@@ -1,0 +1,146 @@
+"""MCAP recording of a run: every agent-to-agent message, every event, and state telemetry.
+
+``log_time`` and ``publish_time`` are virtual time in ns. Channels are JSON with JSON Schemas
+(Foxglove cannot decode msgpack):
+
+- ``/agent_<i>/message``: one record per message agent i sent (sender, receiver, kind, bytes);
+- ``/agent_<i>/event``: one record per sample of p_i (condition, ||p||, ||e||, ||eps||, next);
+- ``/agent_<i>/state``: telemetry on the recording grid (x, x_hat, z, ||e||, ||p||, ||eps||);
+- ``/formation``: D(t) = max_ij ||z_i - z_j|| on the grid;
+- ``/run/error``: why a run failed, if it did.
+
+Metadata ``scenario``, ``design`` (JSON) are written first; ``tallies`` (the counts that
+``count`` prints) and ``run_info`` (wall-clock figures, kept out of the messages) at the end.
+No wall-clock time is in any message, so the same scenario and seed give the same messages.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+NUM = {"type": "number"}
+INT = {"type": "integer"}
+VEC = {"type": "array", "items": {"type": "number"}}
+
+SCHEMAS: dict[str, dict] = {
+    "formation_cosim.Message": {
+        "title": "formation_cosim.Message",
+        "description": "One payload that crossed from one agent to another.",
+        "type": "object",
+        "properties": {"t": NUM, "t_ns": INT, "sender": INT, "receiver": INT,
+                       "kind": {"type": "string", "enum": ["query", "reply", "publication"]},
+                       "bytes": INT},
+        "required": ["t", "t_ns", "sender", "receiver", "kind", "bytes"],
+        "additionalProperties": False,
+    },
+    "formation_cosim.Event": {
+        "title": "formation_cosim.Event",
+        "description": "Agent i sampled p_i and updated its control; condition is the paper's "
+                       "equation number ('init' for the sample at t = 0).",
+        "type": "object",
+        "properties": {"t": NUM, "t_ns": INT, "agent": INT, "condition": {"type": "string"},
+                       "p_norm": NUM, "e_norm": NUM, "eps_norm": NUM,
+                       "next_t": {"type": ["number", "null"]}, "T1": {"type": ["number", "null"]},
+                       "T2": {"type": ["number", "null"]}, "details": {"type": "object"}},
+        "required": ["t", "t_ns", "agent", "condition", "p_norm", "e_norm", "eps_norm", "next_t"],
+        "additionalProperties": False,
+    },
+    "formation_cosim.State": {
+        "title": "formation_cosim.State",
+        "description": "Telemetry of agent i on the recording grid (not agent communication).",
+        "type": "object",
+        "properties": {"t": NUM, "t_ns": INT, "agent": INT, "x": VEC, "x_hat": VEC, "z": VEC,
+                       "p_norm": NUM, "e_norm": NUM, "eps_norm": NUM},
+        "required": ["t", "t_ns", "agent", "x", "x_hat", "z", "p_norm", "e_norm", "eps_norm"],
+        "additionalProperties": False,
+    },
+    "formation_cosim.Formation": {
+        "title": "formation_cosim.Formation",
+        "description": "Formation error D(t) = max_ij ||z_i - z_j|| on the recording grid.",
+        "type": "object",
+        "properties": {"t": NUM, "t_ns": INT, "D": NUM},
+        "required": ["t", "t_ns", "D"],
+        "additionalProperties": False,
+    },
+    "formation_cosim.Error": {
+        "title": "formation_cosim.Error",
+        "description": "Why the run failed.",
+        "type": "object",
+        "properties": {"t": NUM, "t_ns": INT, "agent": {"type": ["integer", "null"]},
+                       "message": {"type": "string"}},
+        "required": ["t", "t_ns", "agent", "message"],
+        "additionalProperties": False,
+    },
+}
+
+PROFILE = "formation-cosim"
+
+
+def _dumps(obj: Any) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+class Recorder:
+    """Writes one run's MCAP file. Always call `finish` (it is safe after a failure)."""
+
+    def __init__(self, path: str | Path, n_agents: int, metadata: dict[str, Any]) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "wb")
+        self._w = Writer(self._f, compression=CompressionType.ZSTD)
+        self._w.start(profile=PROFILE, library="formation-cosim")
+        self._schema = {name: self._w.register_schema(name, "jsonschema", _dumps(s))
+                        for name, s in SCHEMAS.items()}
+        self._chan: dict[str, int] = {}
+        for i in range(1, n_agents + 1):
+            self._channel(f"/agent_{i}/message", "formation_cosim.Message")
+            self._channel(f"/agent_{i}/event", "formation_cosim.Event")
+            self._channel(f"/agent_{i}/state", "formation_cosim.State")
+        self._channel("/formation", "formation_cosim.Formation")
+        self._channel("/run/error", "formation_cosim.Error")
+        for name, value in metadata.items():
+            self.metadata(name, value)
+        self.finished = False
+
+    def _channel(self, topic: str, schema: str) -> int:
+        cid = self._w.register_channel(topic, "json", self._schema[schema])
+        self._chan[topic] = cid
+        return cid
+
+    def metadata(self, name: str, value: Any) -> None:
+        """A metadata record ``name`` holding ``{"json": <value as JSON>}``."""
+        self._w.add_metadata(name, {"json": json.dumps(value, allow_nan=False, sort_keys=True)})
+
+    def _put(self, topic: str, t_ns: int, obj: dict) -> None:
+        self._w.add_message(self._chan[topic], log_time=t_ns, data=_dumps(obj), publish_time=t_ns)
+
+    def message(self, t_ns: int, sender: int, receiver: int, kind: str, nbytes: int) -> None:
+        self._put(f"/agent_{sender}/message", t_ns,
+                  {"t": t_ns / 1e9, "t_ns": t_ns, "sender": sender, "receiver": receiver,
+                   "kind": kind, "bytes": nbytes})
+
+    def event(self, agent: int, ev: dict) -> None:
+        self._put(f"/agent_{agent}/event", ev["t_ns"], ev)
+
+    def state(self, agent: int, st: dict) -> None:
+        self._put(f"/agent_{agent}/state", st["t_ns"], st)
+
+    def formation(self, t_ns: int, D: float) -> None:
+        self._put("/formation", t_ns, {"t": t_ns / 1e9, "t_ns": t_ns, "D": D})
+
+    def error(self, t_ns: int, agent: int | None, message: str) -> None:
+        self._put("/run/error", t_ns, {"t": t_ns / 1e9, "t_ns": t_ns, "agent": agent, "message": message})
+
+    def finish(self, final_metadata: dict[str, Any] | None = None) -> None:
+        """Write the closing metadata and the summary (channel statistics, indexes), close the file."""
+        if self.finished:
+            return
+        for name, value in (final_metadata or {}).items():
+            self.metadata(name, value)
+        self._w.finish()
+        self._f.close()
+        self.finished = True

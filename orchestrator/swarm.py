@@ -1,0 +1,272 @@
+"""The orchestrator's view of the agents: start them, send commands, collect reports, stop them.
+
+Two transports run the very same agent code (`agent.runtime.Runtime` over `agent.core.AgentCore`):
+
+- `ZenohSwarm`: one OS process per agent (``python -m agent``), Zenoh queries for commands and
+  between agents, an embedded router on a free port of 127.0.0.1 (or ``connect`` to one).
+- `InProcessSwarm`: the agents as objects in this process, direct calls instead of Zenoh, and the
+  same msgpack bytes on the "wire", so message sizes and results are identical.
+
+`command` takes the commands of one instant, runs them (concurrently over Zenoh), and returns
+every agent's decoded `Report`; any agent error, death or silence raises `RunError`.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import socket
+import subprocess
+import sys
+import threading
+import time
+from typing import Protocol
+
+from agent import keys, wire
+from agent.config import AgentConfig
+from agent.core import AgentCore
+from agent.errors import AgentError
+from agent.runtime import Runtime
+
+from .errors import RunError
+
+
+def new_run_id() -> str:
+    """A fresh run id: 8 hex digits (fixed length, so payload sizes do not depend on it)."""
+    return secrets.token_hex(4)
+
+
+class Swarm(Protocol):
+    run: str
+
+    def start(self, configs: list[AgentConfig]) -> None: ...
+
+    def command(self, commands: dict[int, bytes], what: str) -> dict[int, wire.Report]: ...
+
+    def close(self) -> None: ...
+
+
+def _decode_report(agent: int, data: bytes, run: str, what: str) -> wire.Report:
+    try:
+        rep = wire.decode(data, wire.Report, run=run)
+    except AgentError as exc:
+        raise RunError(f"agent {agent} answered {what} with a malformed report: {exc}") from None
+    if rep.error:
+        raise RunError(f"agent {agent} failed at {what}: {rep.error}")
+    if rep.agent != agent:
+        raise RunError(f"agent {agent}'s report claims to be from agent {rep.agent}")
+    return rep
+
+
+# --------------------------------------------------------------------------- in-process
+class _InProcessNet:
+    """Direct calls between agents of one process; the bytes are the Zenoh ones."""
+
+    def __init__(self, swarm: "InProcessSwarm", agent_id: int) -> None:
+        self.swarm = swarm
+        self.id = agent_id
+
+    def query(self, payloads: dict[int, bytes]) -> dict[int, bytes]:
+        out = {}
+        for j, p in payloads.items():
+            core = self.swarm.runtimes[j].core
+            if core is None:
+                raise AgentError(f"agent {j} is not initialised")
+            out[j] = core.serve(p)
+        return out
+
+    def publish(self, payload: bytes) -> None:  # monitored windows are driven by the swarm
+        raise AgentError("in-process publications are delivered by InProcessSwarm")
+
+    def collect(self, t_ns: int, senders: tuple[int, ...]) -> dict[int, bytes]:
+        raise AgentError("in-process publications are delivered by InProcessSwarm")
+
+
+class InProcessSwarm:
+    """All agents in this process. Commands of one instant run in agent-id order."""
+
+    def __init__(self, run: str | None = None) -> None:
+        self.run = run or new_run_id()
+        self.runtimes: dict[int, Runtime] = {}
+
+    def start(self, configs: list[AgentConfig]) -> None:
+        for cfg in configs:
+            self.runtimes[cfg.agent_id] = Runtime(cfg.agent_id, self.run, _InProcessNet(self, cfg.agent_id))
+        self.command({c.agent_id: wire.Init(self.run, c.to_wire()).encode() for c in configs}, "Init")
+
+    def command(self, commands: dict[int, bytes], what: str) -> dict[int, wire.Report]:
+        first = wire.decode(next(iter(commands.values())))
+        if isinstance(first, wire.Window):
+            return self._window(commands, first, what)
+        return {i: _decode_report(i, self.runtimes[i].handle(commands[i]), self.run, what)
+                for i in sorted(commands)}
+
+    def _window(self, commands: dict[int, bytes], w: wire.Window, what: str) -> dict[int, wire.Report]:
+        """The monitoring checks of a window in lock-step: all publish, then all evaluate."""
+        cores: dict[int, AgentCore] = {}
+        for i in sorted(commands):
+            core = self.runtimes[i].core
+            if core is None:
+                raise RunError(f"agent {i} got a window before Init")
+            cores[i] = core
+        try:
+            for t in next(iter(cores.values())).checks(w.t0_ns, w.t1_ns):
+                pubs = {i: c.begin_check(t) for i, c in cores.items()}
+                for i, c in cores.items():
+                    c.end_check(t, {j: pubs[j] for j in c.neighbour_ids})
+        except AgentError as exc:
+            raise RunError(f"{what}: {exc}") from None
+        return {i: _decode_report(i, c.take_report(), self.run, what) for i, c in cores.items()}
+
+    def close(self) -> None:
+        self.runtimes.clear()
+
+
+# --------------------------------------------------------------------------- Zenoh
+def free_port() -> int:
+    """A TCP port of 127.0.0.1 that is free now (the router binds it right after)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ZenohSwarm:
+    """Agents as OS processes talking over Zenoh, through the embedded router or ``connect``."""
+
+    def __init__(self, n_agents: int, *, run: str | None = None, connect: str | None = None,
+                 timeout: float = 10.0, start_timeout: float = 60.0) -> None:
+        self.run = run or new_run_id()
+        self.n = n_agents
+        self.timeout = timeout
+        self.start_timeout = start_timeout
+        self.connect = connect
+        self.endpoint = connect
+        self.session = None
+        self.procs: dict[int, subprocess.Popen] = {}
+        self._alive: set[int] = set()
+        self._alive_cond = threading.Condition()
+        self._liveliness_sub = None
+
+    # -- session
+    def _open(self) -> None:
+        import zenoh
+
+        from agent import zenoh_config
+
+        if self.connect is not None:
+            conf = zenoh_config.load("agent", connect=self.connect)
+            try:
+                self.session = zenoh.open(conf)
+            except zenoh.ZError as exc:
+                raise RunError(f"cannot connect to the Zenoh router at {self.connect}: {exc}") from None
+            return
+        last: Exception | None = None
+        for _ in range(5):  # the free port may be taken between the probe and the bind
+            port = free_port()
+            endpoint = f"tcp/127.0.0.1:{port}"
+            try:
+                self.session = zenoh.open(zenoh_config.load("router", listen=endpoint))
+                self.endpoint = endpoint
+                return
+            except zenoh.ZError as exc:
+                last = exc
+        raise RunError(f"cannot open the embedded Zenoh router on 127.0.0.1: {last}")
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        try:
+            agent = int(str(sample.key_expr).rsplit("/", 1)[1])
+        except ValueError:
+            return
+        with self._alive_cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(agent)
+            else:
+                self._alive.discard(agent)
+            self._alive_cond.notify_all()
+
+    def start(self, configs: list[AgentConfig]) -> None:
+        self._open()
+        assert self.session is not None
+        self._liveliness_sub = self.session.liveliness().declare_subscriber(
+            keys.alive(self.run, "*"), self._on_alive, history=True)
+        env = dict(os.environ)
+        # One BLAS thread per agent: the matrices are 9x9, and N processes each spinning a
+        # thread pool on a 2-core machine made every neighbour query ~10x slower.
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env.setdefault(var, "1")
+        for cfg in configs:
+            self.procs[cfg.agent_id] = subprocess.Popen(
+                [sys.executable, "-m", "agent", "--connect", str(self.endpoint), "--run", self.run,
+                 "--id", str(cfg.agent_id), "--timeout", str(self.timeout)],
+                stdin=subprocess.DEVNULL, env=env)
+        ids = {c.agent_id for c in configs}
+        deadline = time.monotonic() + self.start_timeout
+        with self._alive_cond:
+            while not ids <= self._alive:
+                self._check_procs("start-up")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RunError(f"agents {sorted(ids - self._alive)} did not come up within "
+                                   f"{self.start_timeout} s")
+                self._alive_cond.wait(min(left, 0.1))
+        self.command({c.agent_id: wire.Init(self.run, c.to_wire()).encode() for c in configs}, "Init")
+
+    def _check_procs(self, what: str) -> None:
+        for i, p in self.procs.items():
+            rc = p.poll()
+            if rc is not None:
+                raise RunError(f"agent {i} (pid {p.pid}) exited with code {rc} during {what}")
+
+    def command(self, commands: dict[int, bytes], what: str) -> dict[int, wire.Report]:
+        assert self.session is not None
+        pending = {i: self.session.get(keys.key(self.run, i, "ctl"), payload=p, timeout=self.timeout)
+                   for i, p in commands.items()}
+        out: dict[int, wire.Report] = {}
+        for i in sorted(pending):
+            data = None
+            for reply in pending[i]:
+                if reply.ok is not None:
+                    data = reply.ok.payload.to_bytes()
+            if data is None:
+                p = self.procs.get(i)
+                rc = p.poll() if p is not None else None
+                state = f"its process exited with code {rc}" if rc is not None else "no answer"
+                raise RunError(f"agent {i} did not answer {what} within {self.timeout} s ({state})")
+            out[i] = _decode_report(i, data, self.run, what)
+        return out
+
+    def close(self) -> None:
+        """Stop every agent (Stop command, then SIGTERM, then SIGKILL) and close the session."""
+        if self.session is not None and self.procs:
+            live = [i for i, p in self.procs.items() if p.poll() is None]
+            if live:
+                try:
+                    handlers = [self.session.get(keys.key(self.run, i, "ctl"),
+                                                 payload=wire.Stop(self.run).encode(), timeout=2.0)
+                                for i in live]
+                    for h in handlers:
+                        for _ in h:
+                            pass
+                except Exception:  # the router may be in trouble; the signals below still work
+                    pass
+        deadline = time.monotonic() + 2.0
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.terminate()
+        for p in self.procs.values():
+            try:
+                p.wait(1.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.procs.clear()
+        if self._liveliness_sub is not None:
+            self._liveliness_sub.undeclare()
+            self._liveliness_sub = None
+        if self.session is not None:
+            self.session.close()
+            self.session = None
