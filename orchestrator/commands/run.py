@@ -1,0 +1,80 @@
+"""`run`: run a scenario (default: the paper's, both strategies) and write one MCAP per strategy."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ..errors import ScenarioError
+
+EXAMPLES = """examples:
+  python -m orchestrator run                         # paper scenario, ST and ET, over Zenoh
+  python -m orchestrator run --strategy st --transport inprocess --horizon 0.5
+  python -m orchestrator run my_scenario.toml --seed 3 --out logs/
+  python -m orchestrator run --monitor-period 5e-5 --strategy et
+"""
+
+
+def add_parser(sub) -> None:
+    r = sub.add_parser("run", help="run a scenario (default: the paper's, both strategies)",
+                       description="Run a scenario and write one MCAP log per strategy.",
+                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("scenario", nargs="?", default=None,
+                   help="scenario TOML file or built-in name (default: paper)")
+    r.add_argument("--strategy", default=None,
+                   help="st, et, both, or any registered rule (default: the scenario's, paper: both)")
+    r.add_argument("--seed", type=int, default=None, help="seed of the initial states")
+    r.add_argument("--horizon", type=float, default=None, help="virtual seconds to simulate")
+    r.add_argument("--transport", choices=("zenoh", "inprocess"), default="zenoh",
+                   help="agent processes over Zenoh (default) or in-process direct calls")
+    r.add_argument("--out", default="logs", help="directory of the MCAP logs (default: logs)")
+    r.add_argument("--monitor-period", type=float, default=None, dest="monitor_period",
+                   help="ET monitoring period in s (default 1e-4)")
+    r.add_argument("--connect", default=None,
+                   help="Zenoh router endpoint to use instead of the embedded one, e.g. tcp/127.0.0.1:7447")
+    r.add_argument("--timeout", type=float, default=10.0,
+                   help="seconds an agent may take to answer a command (default 10)")
+    r.add_argument("--json", action="store_true", help="print the results as JSON")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _strategies(arg: str | None, scenario) -> list[str]:
+    s = arg or scenario.strategy
+    return ["et", "st"] if s == "both" else [s]
+
+
+def run(args: argparse.Namespace) -> int:
+    from agent.rules import RULES
+
+    from .. import report, simulation
+    from ..design import design, require_runnable
+    from ..scenario import load_scenario
+
+    overrides = {k: getattr(args, k) for k in ("seed", "horizon", "monitor_period")
+                 if getattr(args, k) is not None}
+    sc = load_scenario(args.scenario, **overrides)
+    strategies = _strategies(args.strategy, sc)
+    unknown = [s for s in strategies if s not in RULES]
+    if unknown:
+        raise ScenarioError([("strategy", unknown[0], f"one of both, {', '.join(sorted(RULES))}")],
+                            "--strategy")
+    dz = design(sc)
+    require_runnable(dz)
+    results = []
+    for s in strategies:
+        res = simulation.run(sc, dz, s, transport=args.transport, out_dir=args.out,
+                             connect=args.connect, timeout=args.timeout,
+                             progress=False if args.no_progress else None)
+        results.append(res)
+        if not args.json:
+            print(report.run_summary(res))
+            print()
+    by = {r.strategy: r for r in results}
+    if args.json:
+        print(json.dumps({r.strategy: {**r.tallies(), "log": str(r.path), "wall_time_s": r.wall_time_s,
+                                       "transport": r.transport} for r in results}, indent=2))
+    elif "et" in by and "st" in by:
+        print(report.saving_line(by["et"], by["st"]))
+    return 0
+
+
