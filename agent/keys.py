@@ -13,6 +13,11 @@ def alive(run: str, agent: int | str) -> str:
     return f"cosim/{run}/alive/{agent}"
 
 
+def orchestrator_alive(run: str) -> str:
+    """Liveliness token of the orchestrator of a run: agents exit when it disappears."""
+    return f"cosim/{run}/orchestrator"
+
+
 def replay(run: str, channel: str) -> str:
     """Where `replay --publish` republishes a recorded channel (``/agent_3/event`` -> ``.../agent_3/event``)."""
     return f"cosim/{run}/replay/{channel.strip('/')}"

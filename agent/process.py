@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import argparse
 import queue
+import signal
 import sys
 import threading
 
 from . import keys, wire
 from .errors import AgentError, WireError
 from .runtime import Runtime
+
+#: How often an idle agent checks that its router is still there (wall clock, never the model).
+ROUTER_CHECK_S = 0.5
 
 
 class ZenohNet:
@@ -31,6 +35,8 @@ class ZenohNet:
         self.timeout = timeout
         self.runtime: Runtime | None = None
         self._inbox: dict[tuple[int, int], bytes] = {}
+        self._now = 0                     # the last check collected: older estimates are stale
+        self._conflict: str | None = None
         self._cond = threading.Condition()
         self._publisher = None
         self._subscribers: list = []
@@ -42,14 +48,28 @@ class ZenohNet:
                    for j, p in payloads.items()}
         out: dict[int, bytes] = {}
         for j, handler in pending.items():
+            refusal = None
             for reply in handler:
-                if reply.ok is not None:
-                    out[j] = reply.ok.payload.to_bytes()
-                else:
-                    raise AgentError(f"agent {self.id}: neighbour {j} refused the query: "
-                                     f"{reply.err.payload.to_bytes().decode(errors='replace')}")
+                if reply.ok is None:
+                    refusal = reply.err.payload.to_bytes().decode(errors="replace")
+                    continue
+                data = reply.ok.payload.to_bytes()
+                try:  # a foreign queryable on the same key may answer too: keep the valid reply
+                    r = wire.decode(data, wire.StateReply, run=self.run)
+                    if r.sender != j or r.t_ns != wire.decode(payloads[j]).t_ns:  # type: ignore[attr-defined]
+                        raise WireError(f"reply from agent {r.sender} at {r.t_ns} ns")
+                except WireError as exc:
+                    print(f"agent {self.id}: dropped a reply on agent {j}'s key: {exc}", file=sys.stderr)
+                    continue
+                if j in out and out[j] != data:
+                    raise AgentError(f"agent {self.id}: two different valid replies from neighbour {j} "
+                                     f"(a foreign session answers on its key)")
+                out[j] = data
             if j not in out:
-                raise AgentError(f"agent {self.id}: no reply from neighbour {j} within {self.timeout} s")
+                if refusal is not None:
+                    raise AgentError(f"agent {self.id}: neighbour {j} refused the query: {refusal}")
+                raise AgentError(f"agent {self.id}: neighbour {j} did not answer its state query "
+                                 f"within {self.timeout:.3g} s (dead or hung?)")
         return out
 
     def on_state_query(self, query) -> None:
@@ -84,7 +104,15 @@ class ZenohNet:
             print(f"agent {self.id}: dropped a publication: {exc}", file=sys.stderr)
             return
         with self._cond:
-            self._inbox[(m.t_ns, j)] = data
+            key = (m.t_ns, j)
+            if m.t_ns < self._now:
+                print(f"agent {self.id}: dropped a stale estimate of agent {j} for {m.t_ns} ns",
+                      file=sys.stderr)
+                return
+            seen = self._inbox.get(key)
+            if seen is not None and seen != data:
+                self._conflict = f"two different estimates of agent {j} for t = {m.t_ns} ns"
+            self._inbox[key] = data
             self._cond.notify_all()
 
     def publish(self, payload: bytes) -> None:
@@ -93,12 +121,16 @@ class ZenohNet:
 
     def collect(self, t_ns: int, senders: tuple[int, ...]) -> dict[int, bytes]:
         with self._cond:
-            ok = self._cond.wait_for(lambda: all((t_ns, j) in self._inbox for j in senders),
-                                     timeout=self.timeout)
+            ok = self._cond.wait_for(
+                lambda: self._conflict is not None or all((t_ns, j) in self._inbox for j in senders),
+                timeout=self.timeout)
+            if self._conflict is not None:
+                raise AgentError(f"agent {self.id}: {self._conflict} (a foreign publisher on the run's keys)")
             if not ok:
                 missing = [j for j in senders if (t_ns, j) not in self._inbox]
-                raise AgentError(f"agent {self.id}: no estimate from neighbours {missing} "
-                                 f"for t = {t_ns} ns within {self.timeout} s")
+                raise AgentError(f"agent {self.id}: neighbours {missing} published no estimate "
+                                 f"for t = {t_ns} ns within {self.timeout:.3g} s (dead or hung?)")
+            self._now = t_ns
             return {j: self._inbox.pop((t_ns, j)) for j in senders}
 
     def close(self) -> None:
@@ -109,7 +141,7 @@ class ZenohNet:
 
 
 def serve(connect: str, run: str, agent_id: int, timeout: float = 10.0) -> int:
-    """Run one agent until the orchestrator says Stop. Returns the exit code."""
+    """Run one agent until the orchestrator says Stop, or disappears. Returns the exit code."""
     import zenoh
 
     from . import zenoh_config
@@ -118,21 +150,42 @@ def serve(connect: str, run: str, agent_id: int, timeout: float = 10.0) -> int:
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
-        print(f"agent {agent_id}: cannot connect to {connect}: {exc}", file=sys.stderr)
+        reason = str(exc).split("  at /", 1)[0]
+        print(f"agent {agent_id}: cannot connect to {connect}: {reason}", file=sys.stderr)
         return 1
     net = ZenohNet(session, run, agent_id, timeout)
     rt = Runtime(agent_id, run, net)
     net.runtime = rt
     declared: list = []
+    commands: queue.SimpleQueue = queue.SimpleQueue()
+
+    def on_orchestrator(sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            commands.put(None)  # the orchestrator is gone: leave
+
+    def on_term(signum, frame) -> None:
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, on_term)
     try:
         declared.append(session.declare_queryable(keys.key(run, agent_id, "state"), net.on_state_query))
-        commands: queue.SimpleQueue = queue.SimpleQueue()
-        # A callback that hands the query to this thread: a blocking zenoh `recv()` here would
-        # keep the neighbours' state queries (served on Zenoh's threads) waiting.
+        # A callback hands each command to this thread: a blocking zenoh `recv()` here would keep
+        # the neighbours' state queries (served on Zenoh's threads) waiting.
         declared.append(session.declare_queryable(keys.key(run, agent_id, "ctl"), commands.put))
+        declared.append(session.liveliness().declare_subscriber(
+            keys.orchestrator_alive(run), on_orchestrator))
         declared.append(session.liveliness().declare_token(keys.alive(run, agent_id)))
         while not rt.stopped:
-            query = commands.get()
+            try:
+                query = commands.get(timeout=ROUTER_CHECK_S)
+            except queue.Empty:
+                if not session.info.routers_zid():
+                    print(f"agent {agent_id}: the router is gone; exiting", file=sys.stderr)
+                    return 1
+                continue
+            if query is None:
+                print(f"agent {agent_id}: the orchestrator of run {run} is gone; exiting", file=sys.stderr)
+                return 1
             with query:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 had_core = rt.core is not None

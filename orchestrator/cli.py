@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 from typing import Sequence
 
 from .errors import LogError, OrchestratorError, RunError, ScenarioError
@@ -43,9 +45,20 @@ def _parser() -> tuple[argparse.ArgumentParser, dict]:
     return p, modules
 
 
+class Terminated(BaseException):
+    """SIGTERM, turned into an exception so that the run stops its agents and finishes its log."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser, modules = _parser()
     args = parser.parse_args(argv)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return modules[args.command].run(args)
     except (ScenarioError, LogError) as exc:
@@ -58,8 +71,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print("interrupted (SIGINT): agents stopped, log finished", file=sys.stderr)
         return 130
+    except Terminated:
+        print("terminated (SIGTERM): agents stopped, log finished", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def entry() -> None:

@@ -27,7 +27,14 @@ class ScenarioError(OrchestratorError):
 
 
 class RunError(OrchestratorError):
-    """A run failed: an agent died, hung, or answered something unexpected."""
+    """A run failed: an agent died, hung, or answered something unexpected.
+
+    ``agent`` names the agent at fault when it is known (1-based), for the log's error record.
+    """
+
+    def __init__(self, message: str, agent: int | None = None) -> None:
+        super().__init__(message)
+        self.agent = agent
 
 
 class LogError(OrchestratorError):

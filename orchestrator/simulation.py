@@ -257,7 +257,11 @@ def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
     except BaseException as exc:
         error = exc
         agent = getattr(exc, "agent", None)
-        rec.error(clock["t"], agent, f"{type(exc).__name__}: {exc}")
+        what = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+        rec.error(clock["t"], agent, what)
+        if isinstance(exc, RunError):
+            raise RunError(f"{exc} [virtual time {clock['t'] / NS:.6f} s; the log {path} holds "
+                           f"everything recorded up to then]", agent=agent) from None
         raise
     finally:
         if bar is not None:
@@ -296,6 +300,7 @@ def _scheduled_loop(swarm: Swarm, scenario: Any, nbrs: dict[int, tuple[tuple[int
             batch.append(heapq.heappop(queue)[1])
         due = set(batch)
         cot = {i: [j for j, _ in nbrs[i] if j in due] for i in batch}
+        advance(t)
         reports = swarm.command({i: wire.Grant(swarm.run, t, cot[i]).encode() for i in batch},
                                 f"Grant at t = {t} ns")
         second = {i: wire.Schedule(swarm.run, t, cot[i]).encode() for i in batch if cot[i]}
@@ -311,7 +316,6 @@ def _scheduled_loop(swarm: Swarm, scenario: Any, nbrs: dict[int, tuple[tuple[int
             if nxt <= t:
                 raise RunError(f"agent {i} asked for t = {nxt} ns at t = {t} ns; expected a later instant")
             heapq.heappush(queue, (nxt, i))
-        advance(t)
 
 
 def _monitored_loop(swarm: Swarm, scenario: Any, horizon_ns: int, absorb: Callable,
@@ -323,7 +327,7 @@ def _monitored_loop(swarm: Swarm, scenario: Any, horizon_ns: int, absorb: Callab
     agents = list(range(1, scenario.n_agents + 1))
     while t0 < horizon_ns:
         t1 = min(horizon_ns, t0 + per * h)
+        advance(t0)
         absorb(swarm.command({i: wire.Window(swarm.run, t0, t1).encode() for i in agents},
                              f"Window [{t0}, {t1}) ns"))
-        advance(t1)
         t0 = t1

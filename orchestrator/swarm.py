@@ -14,6 +14,7 @@ every agent's decoded `Report`; any agent error, death or silence raises `RunErr
 from __future__ import annotations
 
 import os
+import queue
 import secrets
 import socket
 import subprocess
@@ -131,7 +132,15 @@ def free_port() -> int:
 
 
 class ZenohSwarm:
-    """Agents as OS processes talking over Zenoh, through the embedded router or ``connect``."""
+    """Agents as OS processes talking over Zenoh, through the embedded router or ``connect``.
+
+    Failures are noticed without waiting for the model: an agent whose liveliness token
+    disappears (its process died, its connection broke) or whose process exits fails the run at
+    once; an agent that does not answer a command within ``timeout`` s (hung) fails it then.
+    """
+
+    #: How often a command wait looks at the agent processes (wall clock, never the model).
+    POLL_S = 0.2
 
     def __init__(self, n_agents: int, *, run: str | None = None, connect: str | None = None,
                  timeout: float = 10.0, start_timeout: float = 60.0) -> None:
@@ -144,8 +153,11 @@ class ZenohSwarm:
         self.session = None
         self.procs: dict[int, subprocess.Popen] = {}
         self._alive: set[int] = set()
+        self._lost: list[int] = []           # agents whose token disappeared after start-up
+        self._started = False
         self._alive_cond = threading.Condition()
-        self._liveliness_sub = None
+        self._events: queue.SimpleQueue | None = None
+        self._declared: list = []
 
     # -- session
     def _open(self) -> None:
@@ -158,19 +170,20 @@ class ZenohSwarm:
             try:
                 self.session = zenoh.open(conf)
             except zenoh.ZError as exc:
-                raise RunError(f"cannot connect to the Zenoh router at {self.connect}: {exc}") from None
+                raise RunError(f"cannot connect to the Zenoh router at {self.connect}: "
+                               f"{_zenoh_reason(exc)} (is a router listening there?)") from None
             return
         last: Exception | None = None
         for _ in range(5):  # the free port may be taken between the probe and the bind
-            port = free_port()
-            endpoint = f"tcp/127.0.0.1:{port}"
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
             try:
                 self.session = zenoh.open(zenoh_config.load("router", listen=endpoint))
                 self.endpoint = endpoint
                 return
             except zenoh.ZError as exc:
                 last = exc
-        raise RunError(f"cannot open the embedded Zenoh router on 127.0.0.1: {last}")
+        raise RunError(f"cannot open the embedded Zenoh router on 127.0.0.1 (5 free ports tried): "
+                       f"{_zenoh_reason(last)}")
 
     def _on_alive(self, sample) -> None:
         import zenoh
@@ -184,23 +197,33 @@ class ZenohSwarm:
                 self._alive.add(agent)
             else:
                 self._alive.discard(agent)
+                if self._started:
+                    self._lost.append(agent)
+                    if self._events is not None:
+                        self._events.put(("lost", agent, None))
             self._alive_cond.notify_all()
 
     def start(self, configs: list[AgentConfig]) -> None:
         self._open()
         assert self.session is not None
-        self._liveliness_sub = self.session.liveliness().declare_subscriber(
-            keys.alive(self.run, "*"), self._on_alive, history=True)
+        self._declared.append(self.session.liveliness().declare_subscriber(
+            keys.alive(self.run, "*"), self._on_alive, history=True))
+        self._declared.append(self.session.liveliness().declare_token(keys.orchestrator_alive(self.run)))
         env = dict(os.environ)
         # One BLAS thread per agent: the matrices are 9x9, and N processes each spinning a
         # thread pool on a 2-core machine made every neighbour query ~10x slower.
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env.setdefault(var, "1")
+        # Agents answer their neighbours before the orchestrator gives up on them, so that a hung
+        # agent is named by the neighbour that waited for it rather than the neighbour itself.
+        agent_timeout = max(0.1, 0.7 * self.timeout)
         for cfg in configs:
+            # Own session (process group): a Ctrl-C in the terminal reaches the orchestrator
+            # only, which then stops the agents and finishes the log.
             self.procs[cfg.agent_id] = subprocess.Popen(
                 [sys.executable, "-m", "agent", "--connect", str(self.endpoint), "--run", self.run,
-                 "--id", str(cfg.agent_id), "--timeout", str(self.timeout)],
-                stdin=subprocess.DEVNULL, env=env)
+                 "--id", str(cfg.agent_id), "--timeout", repr(agent_timeout)],
+                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
         ids = {c.agent_id for c in configs}
         deadline = time.monotonic() + self.start_timeout
         with self._alive_cond:
@@ -211,62 +234,131 @@ class ZenohSwarm:
                     raise RunError(f"agents {sorted(ids - self._alive)} did not come up within "
                                    f"{self.start_timeout} s")
                 self._alive_cond.wait(min(left, 0.1))
-        self.command({c.agent_id: wire.Init(self.run, c.to_wire()).encode() for c in configs}, "Init")
+            self._started = True
+        # Init imports scipy in every agent at once: allow it the start-up time, not a step's.
+        self.command({c.agent_id: wire.Init(self.run, c.to_wire()).encode() for c in configs}, "Init",
+                     timeout=max(self.timeout, 30.0))
 
     def _check_procs(self, what: str) -> None:
-        for i, p in self.procs.items():
+        for i, p in sorted(self.procs.items()):
             rc = p.poll()
             if rc is not None:
-                raise RunError(f"agent {i} (pid {p.pid}) exited with code {rc} during {what}")
+                how = f"was killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
+                raise RunError(f"agent {i} (pid {p.pid}) {how} during {what}", agent=i)
 
-    def command(self, commands: dict[int, bytes], what: str) -> dict[int, wire.Report]:
+    def _lost_error(self, agent: int, what: str) -> RunError:
+        p = self.procs.get(agent)
+        rc = p.poll() if p is not None else None
+        if rc is None and p is not None:
+            try:
+                rc = p.wait(0.5)
+            except subprocess.TimeoutExpired:
+                rc = None
+        how = ("its process was killed by signal %d" % -rc if rc is not None and rc < 0 else
+               f"its process exited with code {rc}" if rc is not None else "its connection was lost")
+        return RunError(f"agent {agent} disappeared during {what} ({how})", agent=agent)
+
+    def command(self, commands: dict[int, bytes], what: str,
+                timeout: float | None = None) -> dict[int, wire.Report]:
+        import zenoh
+
+        timeout = self.timeout if timeout is None else timeout
         assert self.session is not None
-        pending = {i: self.session.get(keys.key(self.run, i, "ctl"), payload=p, timeout=self.timeout)
-                   for i, p in commands.items()}
-        out: dict[int, wire.Report] = {}
-        for i in sorted(pending):
-            data = None
-            for reply in pending[i]:
-                if reply.ok is not None:
-                    data = reply.ok.payload.to_bytes()
-            if data is None:
-                p = self.procs.get(i)
-                rc = p.poll() if p is not None else None
-                state = f"its process exited with code {rc}" if rc is not None else "no answer"
-                raise RunError(f"agent {i} did not answer {what} within {self.timeout} s ({state})")
-            out[i] = _decode_report(i, data, self.run, what)
-        return out
+        events: queue.SimpleQueue = queue.SimpleQueue()
+        with self._alive_cond:
+            if self._lost:
+                raise self._lost_error(self._lost[0], what)
+            self._events = events
+        try:
+            for i, p in commands.items():
+                self.session.get(
+                    keys.key(self.run, i, "ctl"),
+                    zenoh.handlers.Callback(
+                        lambda r, i=i: events.put(("reply", i, r.ok.payload.to_bytes() if r.ok is not None else None)),
+                        drop=lambda i=i: events.put(("done", i, None))),
+                    payload=p, timeout=timeout)
+            return self._wait(commands, events, what, timeout)
+        finally:
+            with self._alive_cond:
+                self._events = None
+
+    def _wait(self, commands: dict[int, bytes], events: queue.SimpleQueue, what: str,
+              timeout: float) -> dict[int, wire.Report]:
+        reports: dict[int, wire.Report] = {}
+        problems: dict[int, str] = {}
+        done: set[int] = set()
+        deadline = time.monotonic() + timeout + 1.0
+        while len(done) < len(commands):
+            try:
+                kind, i, data = events.get(timeout=self.POLL_S)
+            except queue.Empty:
+                self._check_procs(what)
+                if time.monotonic() > deadline:
+                    late = sorted(set(commands) - done)
+                    raise RunError(f"agent {late[0]} did not answer {what} within {timeout} s "
+                                   f"(hung?)", agent=late[0])
+                continue
+            if kind == "lost":
+                raise self._lost_error(i, what)
+            if kind == "done":
+                done.add(i)
+            elif data is not None and i not in reports:
+                try:  # a foreign queryable on the same key may answer too: keep the valid report
+                    reports[i] = _decode_report(i, data, self.run, what)
+                except RunError as exc:
+                    problems[i] = str(exc)
+        for i in sorted(set(commands) - set(reports)):
+            if i in problems:
+                raise RunError(problems[i], agent=_culprit(problems[i], i))
+            self._check_procs(what)
+            raise RunError(f"agent {i} did not answer {what} within {timeout} s (hung?)", agent=i)
+        return reports
 
     def close(self) -> None:
-        """Stop every agent (Stop command, then SIGTERM, then SIGKILL) and close the session."""
-        if self.session is not None and self.procs:
-            live = [i for i, p in self.procs.items() if p.poll() is None]
-            if live:
-                try:
-                    handlers = [self.session.get(keys.key(self.run, i, "ctl"),
-                                                 payload=wire.Stop(self.run).encode(), timeout=2.0)
-                                for i in live]
-                    for h in handlers:
-                        for _ in h:
-                            pass
-                except Exception:  # the router may be in trouble; the signals below still work
-                    pass
-        deadline = time.monotonic() + 2.0
+        """Stop every agent (Stop command, then SIGTERM, then SIGKILL) and close the session.
+        Every agent process is gone within about 2 s, whatever state it was in."""
+        live = [i for i, p in self.procs.items() if p.poll() is None]
+        if self.session is not None and live:
+            try:
+                for i in live:
+                    self.session.get(keys.key(self.run, i, "ctl"), lambda r: None,
+                                     payload=wire.Stop(self.run).encode(), timeout=0.5)
+            except Exception:  # the router may be in trouble; the signals below still work
+                pass
+        deadline = time.monotonic() + 1.0
         for p in self.procs.values():
             try:
                 p.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.terminate()
+        deadline = time.monotonic() + 0.5
         for p in self.procs.values():
             try:
-                p.wait(1.0)
+                p.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                p.kill()
+                p.kill()  # also ends a SIGSTOPped agent
                 p.wait()
         self.procs.clear()
-        if self._liveliness_sub is not None:
-            self._liveliness_sub.undeclare()
-            self._liveliness_sub = None
+        for d in reversed(self._declared):
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        self._declared.clear()
         if self.session is not None:
             self.session.close()
             self.session = None
+
+
+def _zenoh_reason(exc: BaseException | None) -> str:
+    """Zenoh's error text without the Rust source location it appends."""
+    text = str(exc)
+    return text.split("  at /", 1)[0].split(" at /root/", 1)[0].strip()
+
+
+def _culprit(text: str, default: int) -> int:
+    """The agent a failure report blames: a neighbour that did not answer, else the reporter."""
+    import re
+
+    m = re.search(r"neighbours? \[?(\d+)", text)
+    return int(m.group(1)) if m else default
