@@ -257,7 +257,8 @@ def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
     except BaseException as exc:
         error = exc
         agent = getattr(exc, "agent", None)
-        what = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+        what = (f"{type(exc).__name__}: {exc}" if isinstance(exc, Exception)
+                else "interrupted")  # KeyboardInterrupt (SIGINT), SIGTERM, SystemExit
         rec.error(clock["t"], agent, what)
         if isinstance(exc, RunError):
             raise RunError(f"{exc} [virtual time {clock['t'] / NS:.6f} s; the log {path} holds "

@@ -309,7 +309,10 @@ class ZenohSwarm:
                     problems[i] = str(exc)
         for i in sorted(set(commands) - set(reports)):
             if i in problems:
-                raise RunError(problems[i], agent=_culprit(problems[i], i))
+                c = _culprit(problems[i], i)
+                if c != i:
+                    raise RunError(f"agent {c} is not answering its neighbours (hung?): {problems[i]}", agent=c)
+                raise RunError(problems[i], agent=c)
             self._check_procs(what)
             raise RunError(f"agent {i} did not answer {what} within {timeout} s (hung?)", agent=i)
         return reports
