@@ -146,7 +146,10 @@ def _convert(node: ast.AST, text: str, depth: int, count: list[int]) -> Tree:
         value = node.value
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise _refuse(text, f"the constant {value!r} ({type(value).__name__})")
-        value = float(value)  # floats only: 9**9**9 must overflow, not build a huge int
+        try:
+            value = float(value)  # floats only: 9**9**9 must overflow, not build a huge int
+        except OverflowError:
+            raise _refuse(text, f"the constant {str(value)[:30]}... (too large for a float)") from None
         if not math.isfinite(value):
             raise _refuse(text, f"the non-finite constant {node.value!r}")
         return ("num", value)

@@ -225,7 +225,19 @@ def design(scenario: Scenario) -> Design:
     alpha, beta, gamma = s.alpha, s.beta, s.gamma
     I = np.eye(n)
 
-    P = care(A, math.sqrt(alpha * beta) * B, alpha * gamma * I, np.eye(s.m))
+    try:
+        P = care(A, math.sqrt(alpha * beta) * B, alpha * gamma * I, np.eye(s.m))
+        if not np.all(np.isfinite(P)):
+            raise np.linalg.LinAlgError("the solution is not finite")
+    except (np.linalg.LinAlgError, ValueError, OverflowError) as exc:
+        # extreme but positive alpha, beta, gamma (1e-300, 1e300) pass the scenario's checks
+        raise ScenarioError(
+            [("control", {"alpha": alpha, "beta": beta, "gamma": gamma},
+              f"the Riccati equation (32) with control.alpha = {alpha:g}, control.beta = "
+              f"{beta:g}, control.gamma = {gamma:g} has no finite stabilising solution P "
+              f"({exc}); expected values of moderate size")],
+            s.name,
+        ) from None
     K = B.T @ P
     lam2, lamN = s.graph.lambda_2, s.graph.lambda_N
     AGC = A - G @ C
@@ -373,7 +385,7 @@ def _checks(s, P, AGC, eig_AGC, norm_AGC, peak, peak_t, lam2, lamN, a_max, M1, M
             add(label, eq, None, f"needs {label.split()[0]}, {tname} and a")
             return
         f = -Mk / M1 if M1 != 0 else math.inf
-        lo, hi = f * tk * tk, f * (1 - tk) ** 2
+        lo, hi = f * tk * tk, f * (1 - tk) * (1 - tk)  # no ** : a huge tau must give inf, not raise
         held = lo < mk < hi if M1 != 0 else False
         add(label, eq, held, f"{lo:.4g} < {label.split()[0]} < {hi:.4g} required "
             f"(-M/M1 = {f:.4g}, {tname} = {tk:g}), {label.split()[0]} = {mk:g} given")

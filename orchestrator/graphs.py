@@ -163,6 +163,13 @@ class Graph:
 
 # ---- constructors -------------------------------------------------------------------------
 
+def _finite(x) -> bool:
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an int beyond the float range
+        return False
+
+
 def _check_n(n: object, least: int = 1) -> int:
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < least:
         raise GraphError(f"n = {n!r}: expected an integer >= {least}")
@@ -192,7 +199,7 @@ def from_edges(
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or not 1 <= v <= n:
                 problems.append(f"edges[{k}] = {list(e)!r}: node {v!r} is not an integer in 1..{n}")
                 bad = True
-        if not _is_number(w) or not math.isfinite(w) or w <= 0:
+        if not _is_number(w) or not _finite(w) or w <= 0:
             problems.append(f"edges[{k}] = {list(e)!r}: weight {w!r} is not a finite number > 0")
             bad = True
         if bad:

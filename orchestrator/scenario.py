@@ -10,7 +10,9 @@ What is refused here (a run cannot be meaningful without it): malformed or non-f
 wrong shapes, unknown keys, C not of full row rank, Assumption 2 ((A, B) stabilisable, (C, A)
 observable), A - GC not Hurwitz, a disconnected graph (Assumption 1), an infeasible formation
 (condition (15), Remark 4), alpha, kappa, beta, gamma <= 0 (beta, gamma > 0 are needed to solve
-(32) at all), mu_e not in (0, 1), mu_E <= 0, a <= 0, bad run settings.
+(32) at all), mu_e not in (0, 1), mu_E <= 0, a <= 0, more than MAX_AGENTS agents, bad run
+settings (a horizon or period below the 1 ns of the virtual clock, a horizon above MAX_HORIZON).
+Numbers too large for the float range (a TOML integer can be) are refused as non-finite.
 
 What is *not* refused (the design report lists it as held / violated, see
 :mod:`orchestrator.design`): beta < 2 lambda_2, gamma >= lambda_N, the range (30) of a, M1 < 0,
@@ -59,6 +61,10 @@ RUN_DEFAULTS: dict[str, Any] = {
     "record_period": 1e-3,
 }
 MAX_HORIZON = 1e4
+#: The virtual clock counts integer nanoseconds: shorter horizons and periods round to 0.
+CLOCK_RESOLUTION = 1e-9
+#: At most this many agents (each is an OS process; the Laplacian is a dense N x N matrix).
+MAX_AGENTS = 1024
 #: x_i(0) ~ U(X0_LOW, X0_HIGH) from numpy.random.default_rng(seed), one (N, n) draw.
 X0_LOW, X0_HIGH = -10.0, 10.0
 #: Feasibility of (15) is checked on this many grid points over [0, horizon] ...
@@ -108,12 +114,20 @@ def _is_number(x: object) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def _finite(x: object) -> bool:
+    """math.isfinite that is False (not OverflowError) for an int beyond the float range."""
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
 def _real(p: _Problems, name: str, value: object, *, positive: bool = False) -> float | None:
     if not _is_number(value):
         p.add(name, value, f"expected a number; got {type(value).__name__}")
         return None
-    if not math.isfinite(value):
-        p.add(name, value, "expected a finite number (not NaN or inf)")
+    if not _finite(value):
+        p.add(name, value, "expected a finite number (not NaN or inf, |x| < 1.8e308)")
         return None
     if positive and value <= 0:
         p.add(name, value, "expected a number > 0")
@@ -160,8 +174,9 @@ def _matrix(p: _Problems, name: str, value: object) -> np.ndarray | None:
             if not _is_number(x):
                 p.add(f"{name}[{r}][{c}]", x, f"expected a number; got {type(x).__name__}")
                 ok = False
-            elif not math.isfinite(x):
-                p.add(f"{name}[{r}][{c}]", x, "expected a finite number (not NaN or inf)")
+            elif not _finite(x):
+                p.add(f"{name}[{r}][{c}]", x,
+                      "expected a finite number (not NaN or inf, |x| < 1.8e308)")
                 ok = False
     if not ok:
         return None
@@ -311,9 +326,15 @@ def derive_h_dot(expr: Expr) -> Expr:
     evaluate it. Raises ExpressionError when the derivative falls outside the language."""
     import sympy
 
-    sym, t = to_sympy(expr)
-    d = sympy.diff(sym, t)
-    text = str(d)
+    try:
+        sym, t = to_sympy(expr)
+        d = sympy.diff(sym, t)
+        text = str(d)
+    except RecursionError:  # sympy walks its trees recursively; deep nesting exhausts the stack
+        raise ExpressionError(
+            f"expression {expr.text[:60]!r}... is nested too deeply to differentiate; "
+            "give formation.h_dot explicitly or simplify it"
+        ) from None
     try:
         return parse(text)
     except ExpressionError as exc:
@@ -550,8 +571,12 @@ def load_scenario(source: str | Path | None = None, **overrides) -> Scenario:
     text, label, default_name = _read_source(source)
     try:
         raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except ValueError as exc:  # TOMLDecodeError, or an integer of more than 4300 digits
         raise ScenarioError([("toml", label, f"is not valid TOML: {exc}")], label) from None
+    except RecursionError:
+        raise ScenarioError(
+            [("toml", label, "is not valid TOML here: arrays or tables nested too deeply")], label
+        ) from None
     raw = _apply_overrides(raw, overrides)
     return _build(raw, label, default_name)
 
@@ -667,8 +692,18 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
                   "(PBH rank test)")
     observable = False
     if A is not None and C is not None:
-        r = _rank(_obsv(A, C))
-        if r < n:
+        O = _obsv(A, C)
+        if not np.all(np.isfinite(O)):
+            p.add("model.C", model["C"],
+                  "with model.A is too large to analyse: the observability matrix "
+                  "[C; CA; ...; CA^(n-1)] overflows the float range; expected entries of "
+                  "moderate size")
+            r = None
+        else:
+            r = _rank(O)
+        if r is None:
+            pass
+        elif r < n:
             bad = [lam for lam in np.linalg.eigvals(A)
                    if _rank(np.vstack([A - lam * np.eye(n), C])) < n]
             p.add("model.C", model["C"],
@@ -692,6 +727,12 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
         if G is not None and C is not None and G.shape[1] != C.shape[0]:
             p.add("observer.G", obs["G"],
                   f"has {_cols(G.shape[1])}; expected {C.shape[0]} (the rows of C)")
+            G = None
+        if (G is not None and A is not None and C is not None
+                and not np.all(np.isfinite(A - G @ C))):
+            p.add("observer.G", obs["G"],
+                  "is too large: A - GC overflows the float range; expected entries of "
+                  "moderate size")
             G = None
     if "poles" in obs:
         poles = _poles(p, obs["poles"], n)
@@ -772,7 +813,15 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
     strategy = run["strategy"]
     if strategy not in STRATEGIES:
         p.add("run.strategy", strategy, f"expected one of {', '.join(map(repr, STRATEGIES))}")
+    if horizon is not None and horizon < CLOCK_RESOLUTION:
+        p.add("run.horizon", run["horizon"],
+              f"expected a horizon >= {CLOCK_RESOLUTION:g} s (the virtual clock counts ns)")
+        horizon = None
     monitor = _real(p, "run.monitor_period", run["monitor_period"], positive=True)
+    if monitor is not None and monitor < CLOCK_RESOLUTION:
+        p.add("run.monitor_period", run["monitor_period"],
+              f"expected a period >= {CLOCK_RESOLUTION:g} s (the virtual clock counts ns)")
+        monitor = None
     if monitor is not None and horizon is not None and monitor >= horizon:
         p.add("run.monitor_period", run["monitor_period"],
               f"expected a period < the horizon ({horizon:g} s)")
@@ -780,6 +829,10 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
     if reading not in READINGS_14:
         p.add("run.reading_14", reading, f"expected one of {', '.join(map(repr, READINGS_14))}")
     record = _real(p, "run.record_period", run["record_period"], positive=True)
+    if record is not None and record < CLOCK_RESOLUTION:
+        p.add("run.record_period", run["record_period"],
+              f"expected a period >= {CLOCK_RESOLUTION:g} s (the virtual clock counts ns)")
+        record = None
 
     # formation
     formation = None
@@ -842,13 +895,13 @@ def _poles(p: _Problems, value: object, n: int | None) -> tuple | None:
     ok = True
     for k, v in enumerate(value):
         if _is_number(v):
-            if not math.isfinite(v):
+            if not _finite(v):
                 p.add(f"observer.poles[{k}]", v, "expected a finite number")
                 ok = False
             else:
                 out.append(float(v))
         elif (isinstance(v, list) and len(v) == 2 and all(_is_number(x) for x in v)
-              and all(math.isfinite(x) for x in v)):
+              and all(_finite(x) for x in v)):
             out.append(float(v[0]) if v[1] == 0 else complex(v[0], v[1]))
         else:
             p.add(f"observer.poles[{k}]", v, "expected a real number or an [re, im] pair")
@@ -876,6 +929,9 @@ def _graph(p: _Problems, g: dict, present: bool) -> Graph | None:
     n = None
     if "n" in g:
         n = _int(p, "graph.n", g["n"], 1)
+        if n is not None and n > MAX_AGENTS:
+            p.add("graph.n", g["n"], f"expected at most {MAX_AGENTS} agents")
+            return None
     if "edges" in g and "family" in g:
         p.add("graph", g, "expected either graph.edges or graph.family, not both")
         return None
@@ -895,11 +951,11 @@ def _graph(p: _Problems, g: dict, present: bool) -> Graph | None:
                 p.add(f"graph.edges[{k}]", e,
                       "expected [i, j] or [i, j, w] with 1-based integer nodes and a weight > 0")
                 ok = False
-            elif len(e) == 3 and (not math.isfinite(e[2]) or e[2] <= 0):
+            elif len(e) == 3 and (not _finite(e[2]) or e[2] <= 0):
                 p.add(f"graph.edges[{k}]", e, "expected a finite weight > 0")
                 ok = False
-            elif e[0] < 1 or e[1] < 1 or (n is not None and max(e[:2]) > n):
-                p.add(f"graph.edges[{k}]", e, f"expected nodes in 1..{n if n else 'n'}")
+            elif e[0] < 1 or e[1] < 1 or max(e[:2]) > (n if n is not None else MAX_AGENTS):
+                p.add(f"graph.edges[{k}]", e, f"expected nodes in 1..{n if n else MAX_AGENTS}")
                 ok = False
             elif e[0] == e[1]:
                 p.add(f"graph.edges[{k}]", e, "a self loop; expected i != j")
@@ -918,7 +974,7 @@ def _graph(p: _Problems, g: dict, present: bool) -> Graph | None:
             return None
     elif "family" in g:
         fam = g["family"]
-        if fam not in _FAMILY_PARAMS:
+        if not isinstance(fam, str) or fam not in _FAMILY_PARAMS:
             p.add("graph.family", fam, f"expected one of {', '.join(graphs.FAMILIES)}")
             return None
         if n is None:
@@ -941,7 +997,12 @@ def _graph(p: _Problems, g: dict, present: bool) -> Graph | None:
         try:
             graph = graphs.family(fam, n, **params)
         except GraphError as exc:
-            p.add("graph", g, str(exc))
+            # name the parameter the message is about (graphs' messages start with "step = ...")
+            msg = str(exc)
+            where = next((f"graph.{key}" for key in params if msg.startswith(f"{key} =")), None)
+            if where is None and "chords" in params:
+                where = "graph.chords"  # the chords are the only other input of the family
+            p.add(where or "graph", g[where[6:]] if where else g, msg)
             return None
     else:
         p.add("graph", g, "expected graph.edges (with optional n) or graph.family with n")
@@ -992,6 +1053,32 @@ def _grid(horizon: float) -> np.ndarray:
     )
 
 
+#: Relative tolerance of h_dot against a central difference of h.
+FD_RTOL = 1e-5
+
+
+def _fd_error(formation: Formation, i: int, t: float, hv: np.ndarray, hd: np.ndarray) -> np.ndarray:
+    """Relative error of h_dot_i(t) against central differences of h_i, per component.
+
+    A correct h_dot is within FD_RTOL at some step. The step starts at 1e-5 sqrt(1 + t) (its
+    rounding error eps t / step stays small over a long horizon) and is quartered while the error
+    is above FD_RTOL, so that a fast formation (cos(300 t)) or a long horizon is not refused for
+    the difference's own truncation error (step^2 |h'''| / 6). A wrong h_dot is wrong at every
+    step.
+    """
+    step = 1e-5 * math.sqrt(1.0 + abs(t))
+    best = None
+    for _ in range(5):
+        t_plus, t_minus = t + step, t - step
+        fd = (formation.h_at(i, t_plus) - formation.h_at(i, t_minus)) / (t_plus - t_minus)
+        err = np.abs(fd - hd) / (1.0 + np.abs(hd) + np.abs(hv))
+        best = err if best is None else np.minimum(best, err)
+        if float(np.max(best)) <= FD_RTOL:
+            break
+        step /= 4
+    return best
+
+
 def _formation(p, fsec, A, B, N, horizon, h_dot_known) -> Formation | None:
     n = A.shape[0] if A is not None else None
     m = B.shape[1] if B is not None else None
@@ -1027,14 +1114,16 @@ def _formation(p, fsec, A, B, N, horizon, h_dot_known) -> Formation | None:
     worst = (0.0, 0, 0.0, None)  # residual, agent, time, vector
     worst_fd = (0.0, 0, 0.0, 0)
     scale = 0.0
+    where = "formation.h"  # the field whose evaluation is under way, for the message
     try:
         for i in range(1, N + 1):
             for t in times:
+                where = "formation.h"
                 hv = formation.h_at(i, t)
+                where = "formation.h_dot" if "h_dot" in fsec else "formation.h"
                 hd = formation.h_dot_at(i, t)
-                step = 1e-5 * (1.0 + abs(t))
-                fd = (formation.h_at(i, t + step) - formation.h_at(i, t - step)) / (2 * step)
-                err = np.abs(fd - hd) / (1.0 + np.abs(hd) + np.abs(hv))
+                where = "formation.h"
+                err = _fd_error(formation, i, t, hv, hd)
                 k = int(np.argmax(err))
                 if err[k] > worst_fd[0]:
                     worst_fd = (float(err[k]), i, float(t), k)
@@ -1043,15 +1132,15 @@ def _formation(p, fsec, A, B, N, horizon, h_dot_known) -> Formation | None:
                 if v is None:
                     r = B_perp @ drift
                 else:
+                    where = "formation.v"
                     r = B @ formation.v_at(i, t) - drift
                 rn = float(np.max(np.abs(r)))
                 if rn > worst[0]:
                     worst = (rn, i, float(t), r)
     except ExpressionError as exc:
-        p.add("formation.v" if v is not None and "formation.v" in str(exc) else "formation.h",
-              fsec.get("h"), f"cannot be evaluated over [0, horizon]: {exc}")
+        p.add(where, fsec.get(where.split(".")[1]), f"cannot be evaluated over [0, horizon]: {exc}")
         return None
-    if worst_fd[0] > 1e-5:
+    if worst_fd[0] > FD_RTOL:
         _, i, t, k = worst_fd
         where = "formation.h_dot" if "h_dot" in fsec else "formation.h"
         p.add(f"{where}[{k}]", formation.h_dot[k],
