@@ -170,3 +170,80 @@ def test_a_busy_port_is_avoided(paper, tmp_path, monkeypatch) -> None:
     finally:
         busy.close()
     assert res.total_triggers >= 0 and logread.has_summary(res.path)
+
+
+def _events(path: Path) -> list[tuple[int, int, str]]:
+    return [(r["t_ns"], r["agent"], r["condition"]) for tp, _, r in logread.iter_records(path)
+            if tp.endswith("/event")]
+
+
+@pytest.mark.parametrize("rule, horizon", [("et", 0.05), ("st", 0.05)])
+def test_malformed_traffic_is_rejected_and_the_run_is_unchanged(paper, tmp_path, rule, horizon, capfd) -> None:
+    """A foreign session sprays the run's keys with garbage, wrong shapes, other runs' and stale
+    messages; the agents drop them, and the run gives the events of an undisturbed run."""
+    import msgpack
+    import zenoh
+
+    from agent import keys, wire, zenoh_config
+
+    sc, dz = paper
+    sc = sc.with_overrides(horizon=horizon)
+    stop = threading.Event()
+    sent = {"n": 0}
+
+    def hook(sw) -> None:
+        def spray() -> None:
+            time.sleep(0.3)  # past t = 0, so that the estimate dated 0 below is stale
+            with zenoh.open(zenoh_config.load("agent", connect=sw.endpoint)) as s:
+                junk = [b"\x00\xffgarbage", msgpack.packb({"x": 1}), msgpack.packb([3, sw.run, 5]),
+                        wire.Estimate("0ther0rn", 10**6, 2, [1.0, 2.0, 3.0]).encode(),
+                        wire.Estimate(sw.run, 0, 2, [1e6, 1e6, 1e6]).encode(),       # stale, claims 2
+                        wire.Estimate(sw.run, 10**6, 5, [0.0, 0.0, 0.0]).encode(),   # wrong sender
+                        msgpack.packb([2, sw.run, 0, 1, ["__import__('os').system('touch /tmp/pwn')"], [], []])]
+                while not stop.is_set():
+                    for i in range(1, sc.n_agents + 1):
+                        for j in junk:
+                            s.put(keys.key(sw.run, 2 if i == 1 else i, "est"), j)
+                        for what in ("state", "ctl"):
+                            for reply in s.get(keys.key(sw.run, i, what), payload=junk[sent["n"] % 3], timeout=1.0):
+                                pass
+                        sent["n"] += 1
+                    time.sleep(0.01)
+        threading.Thread(target=spray, daemon=True).start()
+
+    try:
+        res = simulation.run(sc, dz, rule, transport="zenoh", path=tmp_path / "z.mcap", progress=False,
+                             on_swarm=hook)
+    finally:
+        stop.set()
+    ref = simulation.run(sc, dz, rule, transport="inprocess", path=tmp_path / "i.mcap", progress=False)
+    assert sent["n"] > 8
+    assert _events(res.path) == _events(ref.path)
+    assert res.agents == ref.agents
+    err = capfd.readouterr().err
+    assert "dropped" in err or "rejected" in err
+    assert not Path("/tmp/pwn").exists()
+
+
+def test_same_log_content_under_cpu_load(paper, tmp_path) -> None:
+    """Five Zenoh runs with both cores busy give byte-identical message content."""
+    from mcap.reader import make_reader
+
+    sc, dz = paper
+    sc = sc.with_overrides(horizon=0.05)
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        contents = []
+        for k in range(5):
+            r = simulation.run(sc, dz, "st" if k % 2 == 0 else "et", transport="zenoh",
+                               path=tmp_path / f"{k}.mcap", progress=False)
+            with open(r.path, "rb") as f:
+                contents.append([(c.topic, m.log_time, m.data)
+                                 for _, c, m in make_reader(f).iter_messages(log_time_order=True)])
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    assert contents[0] == contents[2] == contents[4]
+    assert contents[1] == contents[3]
+    assert len(contents[0]) > 1000
