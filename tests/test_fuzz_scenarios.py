@@ -1020,3 +1020,125 @@ def test_at_least_500_bad_files():
     total = sum(GENERATED.values())
     print(f"bad scenario files generated: {total} {GENERATED}")
     assert total >= 500, GENERATED
+
+
+# ---- issue 5, item 8: the checker of tests/conftest.py that nothing is left behind ----------------
+
+def _gone(pid: int, timeout: float = 5.0) -> bool:
+    import time
+
+    from conftest import _stat
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        st = _stat(pid)
+        if st is None or st[1] == "Z":
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_leftovers_sees_a_child_until_it_is_killed():
+    import subprocess
+
+    from conftest import leftovers
+
+    def is_sleep(cmd: str) -> bool:
+        return cmd == "sleep 31.5"
+
+    p = subprocess.Popen(["sleep", "31.5"])
+    try:
+        assert [ln for ln in leftovers(match=is_sleep) if f"process {p.pid}:" in ln]
+    finally:
+        p.kill()
+        p.wait()
+    assert not [ln for ln in leftovers(match=is_sleep) if f"process {p.pid}:" in ln]
+
+
+def test_leftovers_sees_an_orphan_by_the_session_token():
+    """A grandchild whose parent exited is re-parented away from pytest; the token finds it."""
+    import subprocess
+
+    from conftest import descendants, leftovers
+
+    out = subprocess.run(["sh", "-c", "sleep 31.6 >/dev/null 2>&1 & echo $!"],
+                         capture_output=True, text=True, check=True)
+    pid = int(out.stdout.strip())
+    try:
+        assert pid not in descendants()  # sh has exited: the sleep is re-parented
+        assert [ln for ln in leftovers(match=lambda c: c == "sleep 31.6")
+                if f"process {pid}:" in ln]
+    finally:
+        os.kill(pid, 9)  # we started it
+    assert _gone(pid)
+    assert not [ln for ln in leftovers(match=lambda c: c == "sleep 31.6") if f"process {pid}:" in ln]
+
+
+def test_leftovers_sees_listening_sockets_here_and_in_children():
+    import socket
+    import subprocess
+
+    from conftest import leftovers
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    port = s.getsockname()[1]
+    try:
+        assert [ln for ln in leftovers() if f"127.0.0.1:{port} " in ln and str(os.getpid()) in ln]
+    finally:
+        s.close()
+    assert not [ln for ln in leftovers() if f"127.0.0.1:{port} " in ln]
+
+    child = subprocess.Popen(
+        [sys.executable, "-c", "import socket, sys, time; s = socket.socket(); "
+         "s.bind(('127.0.0.1', 0)); s.listen(); print(s.getsockname()[1], flush=True); "
+         "time.sleep(30)"], stdout=subprocess.PIPE, text=True)
+    try:
+        cport = int(child.stdout.readline())
+        assert [ln for ln in leftovers() if f"127.0.0.1:{cport} " in ln and f"pid {child.pid}" in ln]
+    finally:
+        child.kill()
+        child.wait()
+        child.stdout.close()
+    assert not [ln for ln in leftovers() if f"127.0.0.1:{cport} " in ln]
+
+
+def test_leftovers_knows_an_agent_command_line():
+    from conftest import is_project_process
+
+    assert is_project_process("/tmp/venv/bin/python -m agent --connect tcp/127.0.0.1:7447 --run r --id 1")
+    assert is_project_process("python -m orchestrator run --transport zenoh")
+    assert not is_project_process("sleep 30")
+    assert not is_project_process("/usr/bin/python -m pytest tests")
+
+
+def test_session_with_a_leftover_agent_fails_and_the_agent_is_killed(tmp_path):
+    """A pytest session (in a subprocess, with this conftest as a plugin) whose test leaves a
+    process with "-m agent" in its command line exits 1, names it, and kills it."""
+    import subprocess
+
+    from conftest import _stat
+
+    (tmp_path / "test_leak.py").write_text(
+        "import subprocess, sys\n"
+        "def test_leak():\n"
+        "    p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(30)', '-m', 'agent'])\n"
+        "    print('LEAKED', p.pid)\n"
+        "def test_clean():\n"
+        "    pass\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent),
+           "FORMATION_COSIM_LEFTOVER_GRACE": "0.3"}
+    base_cmd = [sys.executable, "-m", "pytest", "-q", "-s", "-p", "conftest", "-p", "no:cacheprovider",
+                "--rootdir", str(tmp_path), str(tmp_path / "test_leak.py")]
+    clean = subprocess.run(base_cmd + ["-k", "clean"], capture_output=True, text=True, env=env,
+                           cwd=tmp_path, timeout=120)
+    assert clean.returncode == 0, clean.stdout + clean.stderr
+    leak = subprocess.run(base_cmd + ["-k", "leak"], capture_output=True, text=True, env=env,
+                          cwd=tmp_path, timeout=120)
+    out = leak.stdout + leak.stderr
+    assert leak.returncode == 1, out
+    pid = int(out.split("LEAKED", 1)[1].split()[0])
+    assert "LEFT BEHIND" in out and f"process {pid}:" in out and "-m agent" in out
+    assert _gone(pid), "the leftover was not killed"
+    assert _stat(pid) is None or _stat(pid)[1] == "Z"
