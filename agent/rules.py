@@ -16,6 +16,7 @@ class with ``name``, ``mode``, ``conditions`` and `next_instant` or `check`, dec
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, ClassVar
 
@@ -24,6 +25,7 @@ import numpy as np
 from . import triggering as trg
 from .config import AgentConfig
 from .errors import AgentError
+from .rules_local import COND_14L, crossing_for, local_threshold
 
 
 @dataclass(frozen=True)
@@ -90,22 +92,80 @@ class Rule:
         raise NotImplementedError
 
 
-RULES: dict[str, type[Rule]] = {}
+#: Environment variable naming plugin modules that define rules: comma-separated dotted module
+#: names (``mypkg.my_rules``) or paths of ``.py`` files. They are imported the first time a rule
+#: name is not found, in every process that looks one up (the orchestrator and each agent process,
+#: which inherit the orchestrator's environment), so a rule defined outside `agent` reaches the
+#: agents over Zenoh too.
+PLUGINS_ENV = "FORMATION_COSIM_RULES"
+
+_loaded_plugins: set[str] = set()
+
+
+def load_plugins(spec: str | None = None) -> list[str]:
+    """Import the plugin modules named by ``spec`` (default: ``$FORMATION_COSIM_RULES``) that are
+    not imported yet; returns the newly imported ones. Their ``@register`` adds their rules."""
+    import importlib
+    import importlib.util
+    import os
+    import sys
+
+    spec = os.environ.get(PLUGINS_ENV, "") if spec is None else spec
+    done = []
+    for item in (s.strip() for s in spec.split(",")):
+        if not item or item in _loaded_plugins:
+            continue
+        _loaded_plugins.add(item)
+        try:
+            if item.endswith(".py") or os.sep in item:
+                path = os.path.abspath(item)
+                mod_name = "formation_cosim_rules_" + os.path.splitext(os.path.basename(path))[0]
+                mod_spec = importlib.util.spec_from_file_location(mod_name, path)
+                if mod_spec is None or mod_spec.loader is None:
+                    raise ImportError(f"not a Python file: {path}")
+                module = importlib.util.module_from_spec(mod_spec)
+                sys.modules[mod_name] = module
+                mod_spec.loader.exec_module(module)
+            else:
+                importlib.import_module(item)
+        except Exception as exc:
+            _loaded_plugins.discard(item)
+            raise AgentError(f"{PLUGINS_ENV}: cannot import rule plugin {item!r}: "
+                             f"{type(exc).__name__}: {exc}") from None
+        done.append(item)
+    return done
+
+
+class _Registry(dict):
+    """name -> rule class; a name not found loads the plugins of ``$FORMATION_COSIM_RULES`` once."""
+
+    def __contains__(self, name: object) -> bool:
+        if not dict.__contains__(self, name):
+            load_plugins()
+        return dict.__contains__(self, name)
+
+
+RULES: dict[str, type[Rule]] = _Registry()
 
 
 def register(cls: type[Rule]) -> type[Rule]:
     """Class decorator: make a rule available by its ``name`` (scenario ``strategy`` / ``--strategy``)."""
     if cls.mode not in ("scheduled", "monitored"):
         raise AgentError(f"rule {cls.__name__}.mode = {cls.mode!r}; expected 'scheduled' or 'monitored'")
+    if not getattr(cls, "name", None) or not isinstance(getattr(cls, "conditions", None), tuple):
+        raise AgentError(f"rule {cls.__name__}: expected a class attribute name (str) and "
+                         f"conditions (a tuple of condition names)")
     RULES[cls.name] = cls
     return cls
 
 
 def get_rule(name: str) -> type[Rule]:
-    try:
+    """The rule class registered as ``name`` (loading the plugins of ``$FORMATION_COSIM_RULES`` if
+    it is not registered yet)."""
+    if name in RULES:
         return RULES[name]
-    except KeyError:
-        raise AgentError(f"unknown triggering rule {name!r}; expected one of {sorted(RULES)}") from None
+    raise AgentError(f"unknown triggering rule {name!r}; expected one of {sorted(RULES)} "
+                     f"(rules defined elsewhere: name their module in ${PLUGINS_ENV})")
 
 
 @register
@@ -146,3 +206,35 @@ class SelfTriggered(Rule):
 
 
 RuleFactory = Callable[[AgentConfig], Rule]
+
+
+@register
+class SelfTriggeredLocal(Rule):
+    """Self-triggered T1 (56) with clamp (50); instead of T2 (59), the first crossing of the local
+    watch ||eps_i(t) - eps_i(t_k)|| >= mu_E ||p_i(t_k)|| / (1 + mu_e) ("14L"), computed exactly at
+    t_k from E_i(t_k), since E' = (A - GC) E needs no neighbour (see `agent.rules_local`).
+
+    t_{k+1} = t_k + min(T1, T_local); attributed to (55) if T1 <= T_local, else "14L".
+    """
+
+    name = "st-local"
+    mode = "scheduled"
+    conditions = (trg.COND_55, COND_14L)
+
+    def __init__(self, cfg: AgentConfig) -> None:
+        super().__init__(cfg)
+        self.norms = trg.StNorms(cfg.norm_A, cfg.norm_AGC, cfg.norm_aBBP, cfg.norm_G)
+        self.crossing = crossing_for(cfg)
+
+    def next_instant(self, ctx: EventContext) -> Decision:
+        cfg = self.cfg
+        phi1 = trg.phi_1(ctx.p, ctx.eps, ((w, p_j, e_j) for _, w, p_j, e_j in ctx.neighbours),
+                         cfg.kappa, self.norms)
+        T1 = trg.st_T1(trg.norm(ctx.p), phi1, cfg.mu_e, cfg.norm_A)
+        # Nothing beyond the horizon matters; T1 caps the scan (the event comes at T1 anyway).
+        cap = min(T1, (cfg.horizon_ns - ctx.t_ns) / 1e9)
+        s = self.crossing.first(ctx.E, ctx.eps, local_threshold(ctx.p, cfg.mu_e, cfg.mu_E), cap)
+        T_local = math.inf if s is None else s
+        if T1 <= T_local:
+            return Decision(T1, trg.COND_55, {"T1": T1, "T_local": T_local, "phi1": phi1})
+        return Decision(T_local, COND_14L, {"T1": T1, "T_local": T_local, "phi1": phi1})

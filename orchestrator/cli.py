@@ -16,7 +16,7 @@ from typing import Sequence
 from .errors import LogError, OrchestratorError, RunError, ScenarioError
 
 #: Subcommands, in the order --help lists them.
-COMMANDS = ["run", "design", "count"]
+COMMANDS = ["run", "design", "count", "sweep"]
 
 EXAMPLES = """examples:
   python -m orchestrator run
