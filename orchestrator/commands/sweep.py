@@ -1,0 +1,69 @@
+"""`sweep`: several rules (and seeds, parameter values) on one scenario, one table of the costs."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+EXAMPLES = """examples:
+  python -m orchestrator sweep --rules st,st-local,et --seeds 0-4
+  python -m orchestrator sweep --rules st,st-local --seeds 0 --horizon 0.5 -o sweep.png
+  python -m orchestrator sweep --rules st,st-local --param kappa=2,3 --param mu_e=0.3,0.45 --json
+
+Each combination (parameter values x seed x rule) is one run with its own MCAP log in --out.
+viol(13) counts the recording-grid samples of /agent_<i>/state with e_norm > mu_e p_norm.
+A rule defined outside `agent`: name its module in $FORMATION_COSIM_RULES (see the README).
+"""
+
+
+def add_parser(sub) -> None:
+    s = sub.add_parser("sweep", help="run several rules, seeds and parameter values; one table",
+                       description="Run every combination of rules, seeds and parameter values on "
+                                   "one scenario (in-process by default) and print messages, events, "
+                                   "settling times, final formation error, sampled violations of "
+                                   "(13) and wall time per run, with sums per rule.",
+                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    s.add_argument("scenario", nargs="?", default=None,
+                   help="scenario TOML file or built-in name (default: paper)")
+    s.add_argument("--rules", default="st,st-local,et",
+                   help="comma-separated registered rules (default: st,st-local,et)")
+    s.add_argument("--seeds", default="0", help="seeds, e.g. 0-4 or 0,3,7 (default: 0)")
+    s.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2",
+                   help="sweep a scenario parameter (kappa, alpha, beta, gamma, mu_e, mu_E, "
+                        "monitor_period, record_period); repeat for a grid")
+    s.add_argument("--horizon", type=float, default=None, help="virtual seconds per run")
+    s.add_argument("--transport", choices=("inprocess", "zenoh"), default="inprocess",
+                   help="in-process direct calls (default) or agent processes over Zenoh")
+    s.add_argument("--out", default="logs/sweep", help="directory of the MCAP logs (default: logs/sweep)")
+    s.add_argument("-o", "--figure", default=None, metavar="FIG.png",
+                   help="write a figure of messages against final formation error per rule")
+    s.add_argument("--json", action="store_true", help="print the runs and sums as one JSON object")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    if "numpy" not in sys.modules:
+        # The runs are small dense matrix products: a BLAS thread pool only slows them down
+        # (several times over on a busy machine). Must be set before numpy is imported.
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
+    from .. import sweep
+
+    rules = [r.strip() for r in args.rules.split(",") if r.strip()]
+    seeds = sweep.parse_seeds(args.seeds)
+    params: dict[str, list[float]] = {}
+    for p in args.param:
+        name, values = sweep.parse_param(p)
+        params[name] = values
+    sw = sweep.run_sweep(args.scenario, rules, seeds, params, horizon=args.horizon,
+                         transport=args.transport, out_dir=args.out,
+                         progress=False if args.no_progress else None)
+    if args.json:
+        print(sweep.to_json_text(sw))
+    else:
+        print(sweep.format_table(sw))
+    if args.figure:
+        path = sweep.figure(sw, args.figure)
+        print(f"figure: {path}", file=sys.stderr)
+    return 0

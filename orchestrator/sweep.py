@@ -1,0 +1,339 @@
+"""Sweeps: several rules, seeds and parameter values on one scenario, one table of what each costs.
+
+Every combination (parameter values x seed x rule) is one ordinary run (`orchestrator.simulation.run`,
+in-process by default) writing its own MCAP log. From each run the sweep takes the messages and
+events (the tallies), the settling times and the final formation error D(T) (the run's figures),
+the wall time, and the violations of (13) sampled on the recording grid, read back from the log's
+``/agent_<i>/state`` records: a grid sample of agent i violates (13) when
+``e_norm > mu_e * p_norm`` (||p_i(t_k) - p_i(t)|| > mu_e ||p_i(t)||).
+
+Parameters that can be swept are scenario fields (`SWEEPABLE`); each value gives a new scenario
+built through `scenario_from_dict`, validated and designed again, so a value the scenario cannot
+take is refused with its field named, as when loading a file.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from .errors import ScenarioError
+
+#: Sweepable parameters: name -> (section, key) of the scenario's TOML layout (`Scenario.to_dict`).
+SWEEPABLE: dict[str, tuple[str, str]] = {
+    "kappa": ("control", "kappa"),
+    "alpha": ("control", "alpha"),
+    "beta": ("control", "beta"),
+    "gamma": ("control", "gamma"),
+    "mu_e": ("thresholds", "mu_e"),
+    "mu_E": ("thresholds", "mu_E"),
+    "monitor_period": ("run", "monitor_period"),
+    "record_period": ("run", "record_period"),
+}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"``, ``"0,3,7"`` or ``"0-2,9"`` -> the seeds, in the order given, without repeats."""
+    out: list[int] = []
+    for part in (p.strip() for p in str(text).split(",")):
+        if not part:
+            continue
+        try:
+            if "-" in part[1:]:
+                lo_s, hi_s = part.split("-", 1)
+                lo, hi = int(lo_s), int(hi_s)
+                if hi < lo:
+                    raise ValueError
+                vals = range(lo, hi + 1)
+            else:
+                vals = [int(part)]
+        except ValueError:
+            raise ScenarioError([("--seeds", text, f"expected seeds like 0-4 or 0,3,7; bad part {part!r}")],
+                                "--seeds") from None
+        for v in vals:
+            if v < 0:
+                raise ScenarioError([("--seeds", text, "expected seeds >= 0")], "--seeds")
+            if v not in out:
+                out.append(v)
+    if not out:
+        raise ScenarioError([("--seeds", text, "expected at least one seed")], "--seeds")
+    return out
+
+
+def parse_param(text: str) -> tuple[str, list[float]]:
+    """``"kappa=2,3"`` -> ("kappa", [2.0, 3.0])."""
+    name, sep, vals = str(text).partition("=")
+    name = name.strip()
+    if not sep or name not in SWEEPABLE:
+        raise ScenarioError([("--param", text, f"expected NAME=V1,V2,... with NAME one of "
+                                               f"{', '.join(SWEEPABLE)}")], "--param")
+    try:
+        values = [float(v) for v in vals.split(",") if v.strip()]
+    except ValueError:
+        raise ScenarioError([("--param", text, "expected numbers after '='")], "--param") from None
+    if not values:
+        raise ScenarioError([("--param", text, "expected at least one value after '='")], "--param")
+    return name, values
+
+
+def scenario_with(scenario: Any, params: dict[str, float]) -> Any:
+    """A copy of ``scenario`` with the given `SWEEPABLE` fields replaced, validated again."""
+    if not params:
+        return scenario
+    from .scenario import scenario_from_dict
+
+    data = scenario.to_dict()
+    for name, value in params.items():
+        section, key = SWEEPABLE[name]
+        data[section] = {**data.get(section, {}), key: value}
+    return scenario_from_dict(data, source=f"{scenario.source} with {params}")
+
+
+def violations_13(path: str | Path, mu_e: float, n_agents: int) -> tuple[int, int]:
+    """(violations, samples): grid samples of ``/agent_<i>/state`` with e_norm > mu_e * p_norm."""
+    from .logread import iter_records
+
+    bad = total = 0
+    topics = [f"/agent_{i}/state" for i in range(1, n_agents + 1)]
+    for _topic, _t, rec in iter_records(path, topics=topics):
+        total += 1
+        if rec["e_norm"] > mu_e * rec["p_norm"]:
+            bad += 1
+    return bad, total
+
+
+@dataclass(frozen=True)
+class SweepRow:
+    """One run of a sweep."""
+
+    rule: str
+    seed: int | None
+    params: dict
+    messages: int
+    events: int
+    by_condition: dict
+    settling_5pct_D0: float | None
+    settling_2pct_D0: float | None
+    settling_5pct_peak: float | None
+    D0: float | None
+    D_final: float | None
+    violations_13: int
+    samples: int
+    wall_time_s: float
+    log: str
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Sweep:
+    """A sweep's rows, in run order, and what produced them."""
+
+    scenario: str
+    horizon: float
+    transport: str
+    rules: list[str]
+    seeds: list[int]
+    params: dict[str, list[float]]
+    rows: list[SweepRow] = field(default_factory=list)
+
+    def combos(self) -> list[dict[str, float]]:
+        names = list(self.params)
+        return [dict(zip(names, vals)) for vals in itertools.product(*(self.params[n] for n in names))]
+
+    def summary(self) -> list[dict]:
+        """Per (parameters, rule): sums over the seeds, and the saving of messages against ``st``
+        (or the first rule) with the same parameters."""
+        out = []
+        for combo in self.combos():
+            groups = {}
+            for rule in self.rules:
+                rs = [r for r in self.rows if r.rule == rule and r.params == combo]
+                if not rs:
+                    continue
+                settle = [r.settling_5pct_D0 for r in rs]
+                groups[rule] = {
+                    "rule": rule, "params": combo, "runs": len(rs),
+                    "messages": sum(r.messages for r in rs), "events": sum(r.events for r in rs),
+                    "violations_13": sum(r.violations_13 for r in rs),
+                    "settling_5pct_D0": settle,
+                    "D_final_max": max((r.D_final for r in rs if r.D_final is not None), default=None),
+                    "wall_time_s": sum(r.wall_time_s for r in rs),
+                }
+            ref = "st" if "st" in groups else (next(iter(groups)) if groups else None)
+            for rule, g in groups.items():
+                base = groups[ref]["messages"] if ref else 0
+                g["reference"] = ref
+                g["message_saving_vs_reference"] = (1 - g["messages"] / base) if base else None
+                out.append(g)
+        return out
+
+    def to_json(self) -> dict:
+        return {"scenario": self.scenario, "horizon": self.horizon, "transport": self.transport,
+                "rules": self.rules, "seeds": self.seeds, "params": self.params,
+                "runs": [r.to_json() for r in self.rows], "summary": self.summary()}
+
+
+def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
+              params: dict[str, list[float]] | None = None, *, horizon: float | None = None,
+              transport: str = "inprocess", out_dir: str | Path = "logs/sweep",
+              progress: bool | None = None, on_row: Callable[[SweepRow], None] | None = None) -> Sweep:
+    """Run every (parameters, seed, rule) combination of a scenario; returns the `Sweep`.
+
+    Logs go to ``out_dir`` as ``<scenario>_<rule>_seed<N>[_<param>-<value>...].mcap``.
+    """
+    from agent.rules import RULES, get_rule
+
+    from . import simulation
+    from .design import design, require_runnable
+    from .scenario import load_scenario
+
+    params = dict(params or {})
+    for r in rules:
+        if r not in RULES:
+            raise ScenarioError([("--rules", r, f"expected registered rules: {', '.join(sorted(RULES))}")],
+                                "--rules")
+        get_rule(r)
+    base = load_scenario(source, horizon=horizon)
+    sw = Sweep(base.name, base.horizon, transport, list(rules), list(seeds), params)
+    combos = sw.combos()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    total = len(combos) * len(seeds) * len(rules)
+    if progress is None:
+        progress = sys.stderr.isatty()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="run", desc="sweep", leave=False)
+    try:
+        for combo in combos:
+            for seed in seeds:
+                sc = scenario_with(base.with_overrides(seed=seed), combo)
+                dz = design(sc)
+                require_runnable(dz)
+                tag = "".join(f"_{k}-{v:g}" for k, v in combo.items())
+                for rule in rules:
+                    if bar is not None:
+                        bar.set_postfix_str(f"{rule} seed {seed}{' ' + tag[1:] if tag else ''}")
+                    path = out_dir / f"{sc.name}_{rule}_seed{seed}{tag}.mcap"
+                    t0 = time.perf_counter()
+                    res = simulation.run(sc, dz, rule, transport=transport, path=path, progress=False)
+                    wall = time.perf_counter() - t0
+                    bad, samples = violations_13(path, float(dz.mu_e), sc.n_agents)
+                    by_cond: dict[str, int] = {}
+                    for a in res.agents:
+                        for c, k in a["triggers"]["by_condition"].items():
+                            by_cond[c] = by_cond.get(c, 0) + int(k)
+                    st = res.settling
+                    row = SweepRow(
+                        rule=rule, seed=seed, params=dict(combo), messages=res.total_messages,
+                        events=res.total_triggers, by_condition=by_cond,
+                        settling_5pct_D0=st.get("settling_5pct_D0"),
+                        settling_2pct_D0=st.get("settling_2pct_D0"),
+                        settling_5pct_peak=st.get("settling_5pct_peak"),
+                        D0=st.get("D0"), D_final=st.get("D_final"), violations_13=bad, samples=samples,
+                        wall_time_s=wall, log=str(path))
+                    sw.rows.append(row)
+                    if on_row is not None:
+                        on_row(row)
+                    if bar is not None:
+                        bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return sw
+
+
+# ---------------------------------------------------------------------------- output
+def _s(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
+def format_table(sw: Sweep) -> str:
+    """One line per run, then the sums per rule (and parameters) with the saving against st."""
+    pnames = list(sw.params)
+    head = (["rule", "seed"] + pnames + ["messages", "events", "by condition", "settle5%D0",
+                                          "settle2%D0", "D_final", "viol(13)", "wall s"])
+    body = []
+    for r in sw.rows:
+        conds = " ".join(f"{c}:{k}" for c, k in r.by_condition.items())
+        body.append([r.rule, str(r.seed)] + [f"{r.params[p]:g}" for p in pnames] + [
+            str(r.messages), str(r.events), conds, _s(r.settling_5pct_D0), _s(r.settling_2pct_D0),
+            f"{r.D_final:.4g}" if r.D_final is not None else "-", f"{r.violations_13}/{r.samples}",
+            f"{r.wall_time_s:.1f}"])
+    lines = [f"sweep of {sw.scenario}, horizon {sw.horizon:g} s, {sw.transport}, seeds "
+             f"{','.join(map(str, sw.seeds))}"]
+    lines += _columns(head, body)
+    summ = sw.summary()
+    if summ:
+        lines.append("")
+        lines.append(f"sums over seeds {','.join(map(str, sw.seeds))}")
+        h2 = ["rule"] + pnames + ["messages", "events", "viol(13)", "saving", "vs"]
+        b2 = []
+        for g in summ:
+            sv = g["message_saving_vs_reference"]
+            b2.append([g["rule"]] + [f"{g['params'][p]:g}" for p in pnames] + [
+                str(g["messages"]), str(g["events"]), str(g["violations_13"]),
+                "-" if sv is None or g["rule"] == g["reference"] else f"{100 * sv:+.1f}%",
+                g["reference"] or "-"])
+        lines += _columns(h2, b2)
+    return "\n".join(lines)
+
+
+_LEFT = ("rule", "by condition", "vs")
+
+
+def _columns(head: list[str], body: Iterable[list[str]]) -> list[str]:
+    """Aligned text columns: names and conditions to the left, numbers to the right."""
+    body = list(body)
+    widths = [max([len(head[c])] + [len(row[c]) for row in body]) for c in range(len(head))]
+
+    def fmt(row: list[str]) -> str:
+        return "  ".join(v.ljust(w) if head[c] in _LEFT else v.rjust(w)
+                         for c, (v, w) in enumerate(zip(row, widths))).rstrip()
+
+    return [fmt(head)] + [fmt(r) for r in body]
+
+
+def to_json_text(sw: Sweep) -> str:
+    return json.dumps(sw.to_json(), indent=2)
+
+
+def figure(sw: Sweep, path: str | Path) -> Path:
+    """Messages against final formation error D(T), one marker series per rule (and parameters)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    groups: dict[str, list[SweepRow]] = {}
+    for r in sw.rows:
+        label = r.rule + "".join(f", {k}={v:g}" for k, v in r.params.items())
+        groups.setdefault(label, []).append(r)
+    markers = "os^Dv<>P*X"
+    for n, (label, rs) in enumerate(groups.items()):
+        pts = [(r.messages, r.D_final) for r in rs if r.D_final is not None]
+        if not pts:
+            continue
+        ax.scatter([p[0] for p in pts], [p[1] for p in pts], label=label,
+                   marker=markers[n % len(markers)], alpha=0.8)
+    ax.set_xlabel("messages between agents (total)")
+    ax.set_ylabel("final formation error D(T)")
+    ax.set_yscale("log")
+    ax.set_title(f"{sw.scenario}: messages vs final error, T = {sw.horizon:g} s, "
+                 f"seeds {','.join(map(str, sw.seeds))}", fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    return path
