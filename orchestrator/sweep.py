@@ -328,7 +328,9 @@ def figure(sw: Sweep, path: str | Path) -> Path:
                    marker=markers[n % len(markers)], alpha=0.8)
     ax.set_xlabel("messages between agents (total)")
     ax.set_ylabel("final formation error D(T)")
-    ax.set_yscale("log")
+    finals = [r.D_final for r in sw.rows if r.D_final is not None and r.D_final > 0]
+    if finals and max(finals) > 20 * min(finals):
+        ax.set_yscale("log")
     ax.set_title(f"{sw.scenario}: messages vs final error, T = {sw.horizon:g} s, "
                  f"seeds {','.join(map(str, sw.seeds))}", fontsize=9)
     ax.grid(True, alpha=0.3)

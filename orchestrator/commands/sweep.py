@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 EXAMPLES = """examples:
@@ -43,11 +42,6 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if "numpy" not in sys.modules:
-        # The runs are small dense matrix products: a BLAS thread pool only slows them down
-        # (several times over on a busy machine). Must be set before numpy is imported.
-        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(var, "1")
     from .. import sweep
 
     rules = [r.strip() for r in args.rules.split(",") if r.strip()]
@@ -63,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         print(sweep.to_json_text(sw))
     else:
         print(sweep.format_table(sw))
+    sys.stdout.flush()
     if args.figure:
         path = sweep.figure(sw, args.figure)
         print(f"figure: {path}", file=sys.stderr)
