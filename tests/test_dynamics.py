@@ -43,7 +43,7 @@ def reference_maps(dt: float) -> np.ndarray:
 
 
 # Segment lengths seen in the paper scenario: ST events 1e-5 .. 1e-2 s, ET checks 1e-4 s.
-@pytest.mark.parametrize("dt_ns", [1_000, 37_251, 100_000, 1_234_567, 10_000_000, 50_000_000])
+@pytest.mark.parametrize("dt_ns", [1_000, 37_251, 100_000, 1_234_567, 10_000_000, 50_000_000, 300_000_000])
 def test_maps_match_40_digit_reference(dt_ns: int) -> None:
     prop = Propagator(A, B, C, G)
     mp = prop.maps(dt_ns)
