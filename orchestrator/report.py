@@ -11,27 +11,50 @@ def _fmt_s(v: float | None) -> str:
 
 
 def tally_table(t: dict[str, Any], title: str | None = None) -> str:
-    """Per-agent table of a run's tallies (the object `count --json` prints)."""
+    """Per-agent table of a run's tallies (the object `count --json` prints): triggers by
+    condition, messages sent and received by kind, bytes, mean and minimum inter-event time."""
     agents = t["agents"]
     conds = list(t.get("conditions") or sorted({c for a in agents for c in a["triggers"]["by_condition"]}))
+    for a in agents:  # conditions a rule did not declare, if any
+        conds += [c for c in a["triggers"]["by_condition"] if c not in conds]
     ids = [a["id"] for a in agents]
-    widest = max([len(str(a["messages"]["bytes_sent"])) for a in agents] + [5])
+    L = 33
+    widest = max([len(str(a["messages"]["bytes_sent"])) for a in agents]
+                 + [len(str(a["messages"].get("bytes_received", 0))) for a in agents] + [5])
     w = widest + 1
-    head = f"{'agent':<28}" + "".join(f"{i:>{w}}" for i in ids) + f"{'total':>{w + 2}}"
+    head = f"{'agent':<{L}}" + "".join(f"{i:>{w}}" for i in ids) + f"{'total':>{w + 2}}"
     lines = [title or f"strategy {t.get('strategy')}", head]
 
     def row(label: str, vals: list[int]) -> str:
-        return f"{label:<28}" + "".join(f"{v:>{w}}" for v in vals) + f"{sum(vals):>{w + 2}}"
+        return f"{label:<{L}}" + "".join(f"{v:>{w}}" for v in vals) + f"{sum(vals):>{w + 2}}"
+
+    def ms_row(label: str, vals: list[float | None], total: float | None) -> str:
+        cells = "".join(f"{(v * 1e3 if v is not None else float('nan')):>{w}.3f}" for v in vals)
+        tot = f"{total * 1e3:>{w + 2}.3f}" if total is not None else ""
+        return f"{label:<{L}}" + cells + tot
 
     for c in conds:
         lines.append(row(f"triggers under ({c})", [a["triggers"]["by_condition"].get(c, 0) for a in agents]))
     lines.append(row("triggers, total", [a["triggers"]["total"] for a in agents]))
-    lines.append(row("messages sent", [a["messages"]["sent"] for a in agents]))
-    lines.append(row("messages received", [a["messages"]["received"] for a in agents]))
+    kinds = sorted({k for a in agents for k in list(a["messages"].get("sent_by_kind", {}))
+                    + list(a["messages"].get("received_by_kind", {}))})
+    only = f" ({kinds[0]}s)" if len(kinds) == 1 else ""
+    lines.append(row("messages sent" + only, [a["messages"]["sent"] for a in agents]))
+    if len(kinds) > 1:
+        for k in kinds:
+            lines.append(row(f"  {k}", [a["messages"].get("sent_by_kind", {}).get(k, 0) for a in agents]))
+    lines.append(row("messages received" + only, [a["messages"]["received"] for a in agents]))
+    if len(kinds) > 1:
+        for k in kinds:
+            lines.append(row(f"  {k}", [a["messages"].get("received_by_kind", {}).get(k, 0) for a in agents]))
     lines.append(row("bytes sent", [a["messages"]["bytes_sent"] for a in agents]))
+    if all("bytes_received" in a["messages"] for a in agents):
+        lines.append(row("bytes received", [a["messages"]["bytes_received"] for a in agents]))
+    means = [a["inter_event"]["mean_s"] for a in agents]
     mins = [a["inter_event"]["min_s"] for a in agents]
-    lines.append(f"{'min inter-event (ms)':<28}" + "".join(
-        f"{(m * 1e3 if m is not None else float('nan')):>{w}.3f}" for m in mins))
+    lines.append(ms_row("mean inter-event (ms)", means, None))
+    lines.append(ms_row("min inter-event (ms)", mins,
+                        min((m for m in mins if m is not None), default=None)))
     return "\n".join(lines)
 
 
@@ -52,9 +75,74 @@ def run_summary(result: Any) -> str:
     return "\n".join(lines)
 
 
+def compare_table(c: dict[str, Any]) -> str:
+    """Two runs side by side (the object `compare.compare_tallies` returns)."""
+    la, lb = c["runs"][0]["label"], c["runs"][1]["label"]
+    w = max(12, len(la) + 2, len(lb) + 2)
+    L = 30
+
+    def pct(v: float | None) -> str:
+        return f"{'-' if v is None else f'{v:.1f}%':>{w}}"
+
+    def num(v: Any) -> str:
+        return f"{'-' if v is None else v:>{w}}"
+
+    def sec(v: float | None, digits: int = 4) -> str:
+        return f"{'-' if v is None else f'{v:.{digits}f} s':>{w}}"
+
+    def ms(v: float | None) -> str:
+        return f"{'-' if v is None else f'{v * 1e3:.4f} ms':>{w}}"
+
+    def g(v: float | None) -> str:
+        return f"{'-' if v is None else f'{v:.4g}':>{w}}"
+
+    lines = [f"{'comparison':<{L}}{la:>{w}}{lb:>{w}}{'saving':>{w}}"]
+    for a in c["agents"]:
+        lines.append(f"{'messages sent, agent ' + str(a['id']):<{L}}{num(a['messages'][0])}"
+                     f"{num(a['messages'][1])}{pct(a['saving_pct'])}")
+    t = c["totals"]
+    lines.append(f"{'messages, total':<{L}}{num(t['messages'][0])}{num(t['messages'][1])}{pct(t['saving_pct'])}")
+    lines.append(f"{'bytes, total':<{L}}{num(t['bytes'][0])}{num(t['bytes'][1])}{pct(t['bytes_saving_pct'])}")
+    for a in c["agents"]:
+        lines.append(f"{'triggers, agent ' + str(a['id']):<{L}}{num(a['triggers'][0])}{num(a['triggers'][1])}")
+    lines.append(f"{'triggers, total':<{L}}{num(t['triggers'][0])}{num(t['triggers'][1])}")
+    names = {"settling_5pct_D0": "settling, 5% of D(0)", "settling_2pct_D0": "settling, 2% of D(0)",
+             "settling_5pct_peak": "settling, 5% of peak D", "settling_2pct_peak": "settling, 2% of peak D"}
+    for k, v in c["settling"].items():
+        lines.append(f"{names.get(k, k):<{L}}{sec(v[0])}{sec(v[1])}")
+    lines.append(f"{'D(0)':<{L}}{g(c['D0'][0])}{g(c['D0'][1])}")
+    lines.append(f"{'peak of D':<{L}}{g(c['D_peak'][0])}{g(c['D_peak'][1])}")
+    lines.append(f"{'final formation error D':<{L}}{g(c['D_final'][0])}{g(c['D_final'][1])}")
+    lines.append(f"{'min inter-event time':<{L}}{ms(c['min_inter_event_s'][0])}{ms(c['min_inter_event_s'][1])}")
+    lines.append(f"(D = max_ij ||z_i - z_j||; '-': never settled within the horizon; saving: "
+                 f"{lb} against {la})")
+    for n in c.get("notes", []):
+        lines.append(f"note: {n}")
+    return "\n".join(lines)
+
+
 def saving_line(et: Any, st: Any) -> str:
     """Messages of ST against ET."""
     m_et, m_st = et.total_messages, st.total_messages
     pct = 100.0 * (1 - m_st / m_et) if m_et else float("nan")
     return (f"messages: {st.strategy} {m_st} vs {et.strategy} {m_et}: {st.strategy} saves {pct:.1f}% "
             f"({m_et - m_st} fewer)")
+
+
+def pipe_safe(run):
+    """Wrap a command's ``run(args)``: output piped into ``head`` and closed early is not an error."""
+    import functools
+    import os
+    import sys
+
+    @functools.wraps(run)
+    def wrapper(args):
+        try:
+            rc = run(args)
+            sys.stdout.flush()
+            return rc
+        except BrokenPipeError:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            return 0
+    return wrapper
