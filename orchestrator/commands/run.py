@@ -74,7 +74,10 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({r.strategy: {**r.tallies(), "log": str(r.path), "wall_time_s": r.wall_time_s,
                                        "transport": r.transport} for r in results}, indent=2))
     elif "et" in by and "st" in by:
-        print(report.saving_line(by["et"], by["st"]))
+        from ..compare import compare_tallies
+
+        print(report.compare_table(compare_tallies(by["et"].tallies(), by["st"].tallies(),
+                                                   logs=(str(by["et"].path), str(by["st"].path)))))
     return 0
 
 
