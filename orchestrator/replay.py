@@ -1,0 +1,351 @@
+"""Coming back to a run through its log: a timeline, a republication over Zenoh, a re-run check.
+
+- `timeline` / `format_record`: the recorded messages and events in virtual-time order, filtered
+  by time, agent and kind, as readable lines.
+- `publish`: the recorded records put on the run's Zenoh keys (`agent.keys.replay`), through an
+  embedded router or a router to connect to, at a multiple of virtual time or as fast as possible.
+- `check`: re-run the scenario stored in the log (in-process) and compare every event and
+  message with the recorded ones; the first difference is named.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator
+
+from .errors import LogError, RunError
+from .logread import Log, open_log
+
+NS = 1_000_000_000
+MESSAGE_KINDS = ("query", "reply", "publication")
+#: What --kind accepts: the message kinds, events, and the telemetry channels.
+KINDS = MESSAGE_KINDS + ("event", "state", "formation")
+#: What the timeline shows unless told otherwise (agent communication and events).
+DEFAULT_KINDS = MESSAGE_KINDS + ("event",)
+
+
+def to_ns(seconds: float | None) -> int | None:
+    return None if seconds is None else int(round(seconds * NS))
+
+
+def parse_kinds(spec: Iterable[str] | None, default: tuple[str, ...] = DEFAULT_KINDS) -> tuple[str, ...]:
+    """Kinds from ``--kind`` values (each may be comma-separated; ``message`` = the three kinds)."""
+    if not spec:
+        return default
+    out: list[str] = []
+    for item in spec:
+        for k in item.split(","):
+            k = k.strip()
+            if not k:
+                continue
+            names = MESSAGE_KINDS if k in ("message", "messages") else (k,)
+            for n in names:
+                if n not in KINDS:
+                    raise LogError(f"--kind {k!r}: expected some of {', '.join(KINDS)} (or 'message')")
+                if n not in out:
+                    out.append(n)
+    return tuple(out)
+
+
+def _topics(kinds: tuple[str, ...], agents: set[int] | None, n: int) -> list[str]:
+    """The channels that can hold records of these kinds (messages of agent i are on agent i's
+    channel, but a filtered agent also receives: every message channel is read then)."""
+    topics: list[str] = []
+    ids = range(1, n + 1)
+    if any(k in MESSAGE_KINDS for k in kinds):
+        topics += [f"/agent_{i}/message" for i in ids]
+    if "event" in kinds:
+        topics += [f"/agent_{i}/event" for i in ids if agents is None or i in agents]
+    if "state" in kinds:
+        topics += [f"/agent_{i}/state" for i in ids if agents is None or i in agents]
+    if "formation" in kinds:
+        topics.append("/formation")
+    return topics
+
+
+def _kind_of(topic: str, rec: dict) -> str:
+    if topic.endswith("/message"):
+        return rec["kind"]
+    if topic == "/formation":
+        return "formation"
+    return topic.rsplit("/", 1)[1]
+
+
+def selected(log: Log, *, t_from: float | None = None, t_to: float | None = None,
+             agents: Iterable[int] | None = None, kinds: tuple[str, ...] = DEFAULT_KINDS,
+             raw: bool = False) -> Iterator[tuple[str, int, Any]]:
+    """The records that pass the filters, in virtual-time order: (topic, t_ns, record).
+
+    ``raw=True`` gives the JSON bytes as recorded instead of the decoded record.
+    """
+    import json
+
+    from .logread import n_agents
+
+    ag = set(agents) if agents else None
+    topics = _topics(kinds, ag, n_agents(log))
+    if not topics:
+        return
+    lo, hi = to_ns(t_from), to_ns(t_to)
+    for topic, t_ns, data in log.raw_records(topics, lo, hi):
+        rec = json.loads(data)
+        if _kind_of(topic, rec) not in kinds:
+            continue
+        if ag is not None:
+            if topic.endswith("/message"):
+                if rec["sender"] not in ag and rec["receiver"] not in ag:
+                    continue
+            elif topic != "/formation" and rec.get("agent") not in ag:
+                continue
+        yield topic, t_ns, (data if raw else rec)
+
+
+def timeline(path: str | Path | Log, **filters) -> Iterator[tuple[str, int, dict]]:
+    """Records of the log for the terminal (see `selected` for the filters)."""
+    return selected(open_log(path), **filters)
+
+
+def _g(v: Any) -> str:
+    return "-" if v is None else f"{v:.4g}"
+
+
+HEADER = f"{'t (s)':>12}  {'agent':>7}  {'kind':<11}  detail"
+
+
+def format_record(topic: str, t_ns: int, rec: dict) -> str:
+    """One line of the timeline: time (s, to the ns), who, what, and the figures of the record."""
+    t = f"{t_ns / NS:12.9f}"
+    if topic.endswith("/message"):
+        who = f"{rec['sender']}->{rec['receiver']}"
+        return f"{t}  {who:>7}  {rec['kind']:<11}  {rec['bytes']} B"
+    if topic.endswith("/event"):
+        cond = rec["condition"]
+        what = "initial sample" if cond == "init" else f"trigger ({cond})"
+        extra = ""
+        if rec.get("next_t") is not None:
+            extra = f"  next {rec['next_t']:.9f} s"
+            if rec.get("T1") is not None and rec.get("T2") is not None:
+                extra += f" (T1 {_g(rec['T1'])} s, T2 {_g(rec['T2'])} s)"
+        return (f"{t}  {rec['agent']:>7}  {'event':<11}  {what:<16} ||p|| {_g(rec['p_norm'])}  "
+                f"||e|| {_g(rec['e_norm'])}  ||eps|| {_g(rec['eps_norm'])}{extra}")
+    if topic.endswith("/state"):
+        z = ", ".join(f"{v:.4g}" for v in rec["z"])
+        return (f"{t}  {rec['agent']:>7}  {'state':<11}  z [{z}]  ||p|| {_g(rec['p_norm'])}  "
+                f"||e|| {_g(rec['e_norm'])}")
+    if topic == "/formation":
+        return f"{t}  {'-':>7}  {'formation':<11}  D {_g(rec['D'])}"
+    return f"{t}  {'-':>7}  {topic:<11}  {rec}"
+
+
+# ---------------------------------------------------------------------- publish
+@dataclass(frozen=True)
+class PublishResult:
+    records: int
+    endpoint: str
+    prefix: str
+    wall_s: float
+
+
+def run_id(log: Log) -> str:
+    """The run id the log was recorded under (``run_info``), else the file's stem."""
+    info = log.metadata().get("run_info")
+    if isinstance(info, dict) and info.get("run_id"):
+        return str(info["run_id"])
+    return log.path.stem
+
+
+def publish(path: str | Path | Log, *, connect: str | None = None, listen: str | None = None,
+            speed: float = 1.0, wait: float = 1.0, kinds: tuple[str, ...] = KINDS,
+            t_from: float | None = None, t_to: float | None = None,
+            agents: Iterable[int] | None = None, run: str | None = None,
+            on_ready: Callable[[str, str], None] | None = None) -> PublishResult:
+    """Put the log's records on ``cosim/<run>/replay/<channel>`` (JSON payloads, as recorded).
+
+    Through ``connect`` (a router endpoint) or an embedded router listening on ``listen``
+    (default: a free port of 127.0.0.1). ``speed``: multiple of virtual time (0: as fast as
+    possible). ``wait``: seconds between opening the session and the first record, for
+    subscribers to connect. ``on_ready(endpoint, key prefix)`` is called before publishing.
+    """
+    import zenoh
+
+    from agent import keys, zenoh_config
+    from agent.errors import AgentError
+
+    from .swarm import free_port
+
+    if speed < 0:
+        raise LogError(f"--speed {speed}: expected 0 (as fast as possible) or a positive factor")
+    log = open_log(path)
+    rid = run or run_id(log)
+    session = None
+    endpoint = connect or listen or ""
+    try:
+        if connect is not None:
+            try:
+                session = zenoh.open(zenoh_config.load("agent", connect=connect))
+            except zenoh.ZError as exc:
+                raise RunError(f"cannot connect to the Zenoh router at {connect}: {exc}") from None
+        else:
+            last: Exception | None = None
+            for _ in range(1 if listen else 5):
+                endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+                try:
+                    session = zenoh.open(zenoh_config.load("router", listen=endpoint))
+                    break
+                except zenoh.ZError as exc:
+                    last = exc
+            if session is None:
+                raise RunError(f"cannot open a Zenoh router listening on {endpoint}: {last}")
+    except AgentError as exc:
+        raise RunError(str(exc)) from None
+    prefix = keys.replay(rid, "").rstrip("/")
+    if on_ready is not None:
+        on_ready(endpoint, prefix)
+    pubs: dict[str, Any] = {}
+    n = 0
+    try:
+        if wait > 0:
+            time.sleep(wait)
+        wall0 = time.perf_counter()
+        t0: int | None = None
+        for topic, t_ns, data in selected(log, t_from=t_from, t_to=t_to, agents=agents,
+                                          kinds=kinds, raw=True):
+            if t0 is None:
+                t0 = t_ns
+            if speed > 0:
+                ahead = (t_ns - t0) / NS / speed - (time.perf_counter() - wall0)
+                if ahead > 0.001:
+                    time.sleep(ahead)
+            pub = pubs.get(topic)
+            if pub is None:
+                pub = session.declare_publisher(
+                    keys.replay(rid, topic), encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+                pubs[topic] = pub
+            pub.put(data)
+            n += 1
+        wall = time.perf_counter() - wall0
+    finally:
+        for p in pubs.values():
+            p.undeclare()
+        session.close()
+    return PublishResult(n, endpoint, prefix, wall)
+
+
+# ---------------------------------------------------------------------- check
+@dataclass(frozen=True)
+class CheckResult:
+    """The verdict of `check`: ``ok``, the first difference if any, and what was compared."""
+
+    ok: bool
+    events: int
+    messages: int
+    difference: str | None
+    complete: bool
+    wall_s: float
+
+    def summary(self, path: str | Path) -> str:
+        if self.ok:
+            scope = "" if self.complete else " (the log is of an unfinished run: its recorded part)"
+            return (f"replay --check: the re-run reproduces all {self.events} events and "
+                    f"{self.messages} messages of {path}{scope} (re-run in-process in {self.wall_s:.1f} s)")
+        return f"replay --check: {path} is not reproduced: {self.difference}"
+
+
+def _event_key(rec: dict) -> tuple:
+    return (rec["t_ns"], rec["agent"], rec["condition"])
+
+
+def _message_key(rec: dict) -> tuple:
+    return (rec["t_ns"], rec["sender"], rec["receiver"], rec["kind"], rec["bytes"])
+
+
+def _describe_event(k: tuple | None) -> str:
+    if k is None:
+        return "nothing"
+    t, a, c = k
+    what = "the initial sample" if c == "init" else f"a trigger under ({c})"
+    return f"agent {a}: {what} at t = {t / NS:.9f} s ({t} ns)"
+
+
+def _describe_message(k: tuple | None) -> str:
+    if k is None:
+        return "nothing"
+    t, s, d, kind, nb = k
+    return f"a {kind} {s}->{d} of {nb} B at t = {t / NS:.9f} s ({t} ns)"
+
+
+def _first_difference(rec: list[tuple], rerun: list[tuple], complete: bool) -> int | None:
+    n = min(len(rec), len(rerun))
+    for k in range(n):
+        if rec[k] != rerun[k]:
+            return k
+    if len(rec) > n or (complete and len(rerun) > n):
+        return n
+    return None
+
+
+def _split(records: Iterable[tuple[str, int, dict]]) -> tuple[list[tuple], list[tuple]]:
+    events, messages = [], []
+    for topic, _t, r in records:
+        if topic.endswith("/event"):
+            events.append(_event_key(r))
+        elif topic.endswith("/message"):
+            messages.append(_message_key(r))
+    return events, messages
+
+
+def check(path: str | Path | Log, *, progress: bool = False) -> CheckResult:
+    """Re-run the log's scenario and rule in-process; compare every event and message.
+
+    Events are compared on (t_ns, agent, condition), messages on (t_ns, sender, receiver,
+    kind, bytes), both in the order recorded. For a log of an unfinished run only its recorded
+    part must be reproduced.
+    """
+    from . import simulation
+    from .design import design
+    from .scenario import scenario_from_dict
+
+    log = open_log(path)
+    meta = log.metadata()
+    sc_data = log.require("scenario")
+    run = log.require("run")
+    rule = run.get("strategy") if isinstance(run, dict) else None
+    if not rule:
+        raise LogError(f"{log.path}: the 'run' metadata names no strategy")
+    sc = scenario_from_dict(sc_data, source=f"{log.path} (scenario metadata)")
+    info = meta.get("run_info") or {}
+    complete = log.finished and bool(info.get("completed", True))
+    recorded_e, recorded_m = _split(log.records(
+        [f"/agent_{i}/{w}" for i in range(1, sc.n_agents + 1) for w in ("event", "message")]))
+    with tempfile.TemporaryDirectory(prefix="cosim-check-") as tmp:
+        out = Path(tmp) / "rerun.mcap"
+        res = simulation.run(sc, design(sc), rule, transport="inprocess", path=out, progress=progress)
+        rerun_e, rerun_m = _split(open_log(out).records(
+            [f"/agent_{i}/{w}" for i in range(1, sc.n_agents + 1) for w in ("event", "message")]))
+    if not complete and recorded_e:  # the re-run goes to the horizon; compare the recorded span
+        end = max(recorded_e[-1][0], recorded_m[-1][0] if recorded_m else 0)
+        rerun_e = [k for k in rerun_e if k[0] <= end]
+        rerun_m = [k for k in rerun_m if k[0] <= end]
+    de = _first_difference(recorded_e, rerun_e, complete)
+    dm = _first_difference(recorded_m, rerun_m, complete)
+    diffs = []
+    if de is not None:
+        a = recorded_e[de] if de < len(recorded_e) else None
+        b = rerun_e[de] if de < len(rerun_e) else None
+        t = min(x[0] for x in (a, b) if x is not None)
+        diffs.append((t, 0, f"event #{de + 1}: recorded {_describe_event(a)}; re-run {_describe_event(b)}"))
+    if dm is not None:
+        a = recorded_m[dm] if dm < len(recorded_m) else None
+        b = rerun_m[dm] if dm < len(rerun_m) else None
+        t = min(x[0] for x in (a, b) if x is not None)
+        diffs.append((t, 1, f"message #{dm + 1}: recorded {_describe_message(a)}; "
+                            f"re-run {_describe_message(b)}"))
+    first = min(diffs)[2] if diffs else None
+    if first is not None and (len(recorded_e) != len(rerun_e) or len(recorded_m) != len(rerun_m)):
+        first += (f" (recorded {len(recorded_e)} events and {len(recorded_m)} messages, re-run "
+                  f"{len(rerun_e)} and {len(rerun_m)})")
+    return CheckResult(first is None, len(recorded_e), len(recorded_m), first, complete, res.wall_time_s)
