@@ -44,8 +44,12 @@ SCHEMAS: dict[str, dict] = {
         "type": "object",
         "properties": {"t": NUM, "t_ns": INT, "agent": INT, "condition": {"type": "string"},
                        "p_norm": NUM, "e_norm": NUM, "eps_norm": NUM,
-                       "next_t": {"type": ["number", "null"]}, "T1": {"type": ["number", "null"]},
-                       "T2": {"type": ["number", "null"]}, "details": {"type": "object"}},
+                       "details": {"type": "object", "properties": {"T1": NUM, "T2": NUM, "phi1": NUM,
+                                                                    "eps_watched": NUM},
+                                   "additionalProperties": NUM}},
+        # Nullable fields (null for ET) are pattern properties: Foxglove's JSON Schema reader
+        # rejects a channel whose properties have a list of types ("type": ["number", "null"]).
+        "patternProperties": {"^(next_t|T1|T2)$": {"type": ["number", "null"]}},
         "required": ["t", "t_ns", "agent", "condition", "p_norm", "e_norm", "eps_norm", "next_t"],
         "additionalProperties": False,
     },
@@ -70,8 +74,8 @@ SCHEMAS: dict[str, dict] = {
         "title": "formation_cosim.Error",
         "description": "Why the run failed.",
         "type": "object",
-        "properties": {"t": NUM, "t_ns": INT, "agent": {"type": ["integer", "null"]},
-                       "message": {"type": "string"}},
+        "properties": {"t": NUM, "t_ns": INT, "message": {"type": "string"}},
+        "patternProperties": {"^agent$": {"type": ["integer", "null"]}},  # null: not an agent's fault
         "required": ["t", "t_ns", "agent", "message"],
         "additionalProperties": False,
     },
