@@ -1,0 +1,426 @@
+"""Log tools on logs of short in-process runs: count, replay (timeline, --publish, --check),
+plot, compare, the Foxglove schemas and layout, and bad input (exit 2, one line, no traceback)."""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+import threading
+import time
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.writer import Writer
+
+from orchestrator import cli, logread, plot, replay, simulation
+from orchestrator.design import design
+from orchestrator.recorder import PROFILE, SCHEMAS, Recorder
+from orchestrator.scenario import load_scenario
+
+HORIZON = 0.1
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """One short ST run and one short ET run of the paper scenario: {rule: RunResult}."""
+    d = tmp_path_factory.mktemp("logs")
+    sc = load_scenario("paper", horizon=HORIZON)
+    dz = design(sc)
+    return {rule: simulation.run(sc, dz, rule, transport="inprocess", path=d / f"paper_{rule}.mcap",
+                                 progress=False) for rule in ("st", "et")}
+
+
+def _main(capsys, *argv) -> tuple[int, str, str]:
+    rc = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _cut_summary(src: Path, dst: Path) -> Path:
+    """A copy of a finished log without its summary and footer (as if the run was interrupted
+    just before `finish`): cut at the DataEnd record, a record boundary."""
+    data = src.read_bytes()
+    footer = data[-8 - 29:-8]  # footer record: opcode, length, summary_start, ...
+    op, length, summary_start = struct.unpack("<BQQ", footer[:17])
+    assert op == 0x02 and length == 20
+    dst.write_bytes(data[:summary_start - 13])  # DataEnd: opcode + length + crc = 13 bytes
+    return dst
+
+
+# ---------------------------------------------------------------------- count
+@pytest.mark.parametrize("rule", ["st", "et"])
+def test_count_json_matches_the_run(runs, capsys, rule):
+    res = runs[rule]
+    rc, out, err = _main(capsys, "count", res.path, "--json")
+    assert rc == 0 and err == ""
+    t = json.loads(out)
+    assert t["strategy"] == rule
+    assert t["agents"] == list(res.agents)
+    assert t["totals"]["triggers"] == res.total_triggers
+    assert t["totals"]["messages"] == res.total_messages
+    for a in t["agents"]:  # DESIGN.md shape, plus kinds and inter-event times
+        assert set(a["triggers"]["by_condition"]) == set(res.conditions)
+        assert sum(a["messages"]["sent_by_kind"].values()) == a["messages"]["sent"]
+        assert sum(a["messages"]["received_by_kind"].values()) == a["messages"]["received"]
+        assert a["inter_event"]["min_s"] > 0
+    kinds = {k for a in t["agents"] for k in a["messages"]["sent_by_kind"]}
+    assert kinds == ({"query", "reply"} if rule == "st" else {"publication"})
+
+
+def test_count_table(runs, capsys):
+    res = runs["st"]
+    rc, out, _ = _main(capsys, "count", res.path)
+    assert rc == 0
+    assert f"totals: {res.total_triggers} triggers, {res.total_messages} messages" in out
+    for label in ("triggers under (55)", "triggers under (58)", "  query", "  reply",
+                  "bytes received", "mean inter-event (ms)", "min inter-event (ms)"):
+        assert label in out
+
+
+def test_scan_equals_summary(runs):
+    for res in runs.values():
+        scanned = logread.scan_tallies(res.path)
+        summary = logread.tallies(res.path)
+        assert scanned["agents"] == summary["agents"]
+        assert scanned["totals"] == summary["totals"]
+        assert scanned["settling"] == summary["settling"]
+
+
+def test_count_without_summary_scans_with_a_warning(runs, capsys, tmp_path):
+    res = runs["st"]
+    cut = _cut_summary(res.path, tmp_path / "interrupted.mcap")
+    assert not logread.has_summary(cut)
+    rc, out, err = _main(capsys, "count", cut, "--json")
+    assert rc == 0
+    assert "warning:" in err and "no summary" in err
+    t = json.loads(out)
+    assert t["scanned"] is True
+    assert t["agents"] == list(res.agents)
+
+
+def test_count_of_a_recorder_never_finished(tmp_path, capsys):
+    """A Recorder closed without finish(): the chunks written so far are counted by a scan."""
+    path = tmp_path / "unfinished.mcap"
+    rec = Recorder(path, 2, {"run": {"strategy": "st", "conditions": ["55", "58"]}})
+    for k in range(60_000):  # enough for a few chunks of 1 MiB to reach the file
+        rec.message(k * 1000, 1 + k % 2, 2 - k % 2, "query", 15)
+    rec._f.close()  # the process died: no finish, no summary, the last chunk lost
+    n = sum(1 for _ in logread.iter_records(path))
+    assert 0 < n < 60_000
+    rc, out, err = _main(capsys, "count", path, "--json")
+    assert rc == 0 and "no summary" in err
+    assert json.loads(out)["totals"]["messages"] == n
+
+
+def test_count_answers_from_the_summary_fast(tmp_path):
+    """A large finished log (2e5 messages here; 1e6 in the report) is counted without a scan."""
+    n = 200_000
+    path = tmp_path / "big.mcap"
+    rec = Recorder(path, 8, {"run": {"strategy": "et", "conditions": ["13", "14"]}})
+    for k in range(n):
+        rec.message(k * 1000, 1 + k % 8, 1 + (k + 1) % 8, "publication", 45)
+    agents = [{"id": i, "triggers": {"total": 0, "by_condition": {"13": 0, "14": 0}},
+               "messages": {"sent": n // 8, "received": n // 8, "bytes_sent": 45 * n // 8},
+               "inter_event": {"mean_s": None, "min_s": None}} for i in range(1, 9)]
+    rec.finish({"tallies": {"strategy": "et", "agents": agents,
+                            "totals": {"triggers": 0, "messages": n}}})
+    t0 = time.perf_counter()
+    t = logread.tallies(path)
+    took = time.perf_counter() - t0
+    assert t["totals"]["messages"] == n and "scanned" not in t
+    assert took < 0.5, f"counting took {took:.3f} s"
+
+
+# ---------------------------------------------------------------------- replay: timeline
+def test_replay_timeline_has_every_event_in_order(runs, capsys):
+    res = runs["st"]
+    rc, out, _ = _main(capsys, "replay", res.path)
+    assert rc == 0
+    lines = out.splitlines()
+    assert lines[0] == replay.HEADER
+    rows = [ln.split() for ln in lines[1:]]
+    times = [float(r[0]) for r in rows]
+    assert times == sorted(times)
+    events = [(int(round(float(r[0]) * 1e9)), int(r[1])) for r in rows if r[2] == "event"]
+    recorded = [(rec["t_ns"], rec["agent"]) for topic, _, rec in logread.iter_records(res.path)
+                if topic.endswith("/event")]
+    assert events == recorded
+    assert len(events) == res.total_triggers + len(res.agents)  # + the initial samples
+    assert sum(1 for r in rows if r[2] in ("query", "reply")) == res.total_messages
+
+
+def test_replay_filters(runs, capsys):
+    res = runs["st"]
+    a3 = res.agents[2]
+    rc, out, _ = _main(capsys, "replay", res.path, "--agent", 3, "--kind", "event")
+    rows = [ln.split() for ln in out.splitlines()[1:]]
+    assert rc == 0 and all(r[1] == "3" and r[2] == "event" for r in rows)
+    assert len(rows) == a3["triggers"]["total"] + 1
+    rc, out, _ = _main(capsys, "replay", res.path, "--agent", 3, "--kind", "query,reply")
+    rows = [ln.split() for ln in out.splitlines()[1:]]
+    assert len(rows) == a3["messages"]["sent"] + a3["messages"]["received"]
+    assert all("3" in r[1].split("->") for r in rows)
+    rc, out, _ = _main(capsys, "replay", res.path, "--from", 0.02, "--to", 0.03)
+    times = [float(ln.split()[0]) for ln in out.splitlines()[1:]]
+    assert times and min(times) >= 0.02 and max(times) <= 0.03
+    rc, _, err = _main(capsys, "replay", res.path, "--kind", "bogus")
+    assert rc == 2 and "bogus" in err
+
+
+# ---------------------------------------------------------------------- replay --check
+def _rewrite(src: Path, dst: Path, edit) -> None:
+    """Copy a log record by record through a Recorder; ``edit(topic, rec)`` may change a record."""
+    meta = logread.metadata(src)
+    n = meta["scenario"]["graph"]["n"]
+    rec = Recorder(dst, n, {k: meta[k] for k in ("scenario", "design", "run")})
+    for topic, t, r in logread.iter_records(src):
+        r = edit(topic, r)
+        rec._put(topic, r.get("t_ns", t), r)
+    rec.finish({k: meta[k] for k in ("tallies", "run_info")})
+
+
+def test_replay_check_passes_on_the_untouched_log(runs, capsys):
+    for rule, res in runs.items():
+        rc, out, _ = _main(capsys, "replay", res.path, "--check")
+        assert rc == 0, out
+        assert f"all {res.total_triggers + len(res.agents)} events" in out
+        assert f"{res.total_messages} messages" in out
+
+
+def test_replay_check_names_the_edited_event(runs, capsys, tmp_path):
+    res = runs["st"]
+    target = {"k": 0, "done": None}
+
+    def edit(topic, r):
+        if topic == "/agent_2/event" and r["condition"] != "init":
+            target["k"] += 1
+            if target["k"] == 5:
+                r = dict(r, t_ns=r["t_ns"] + 7, t=(r["t_ns"] + 7) / 1e9)
+                target["done"] = r
+        return r
+
+    edited = tmp_path / "edited.mcap"
+    _rewrite(res.path, edited, edit)
+    t_ns = target["done"]["t_ns"]
+    rc, out, _ = _main(capsys, "replay", edited, "--check")
+    assert rc == 1
+    assert "not reproduced" in out and "agent 2" in out
+    assert f"({t_ns} ns)" in out or f"({t_ns - 7} ns)" in out
+
+
+# ---------------------------------------------------------------------- replay --publish
+def test_replay_publish_reaches_a_subscriber(runs, capsys):
+    import zenoh
+
+    from agent import keys, zenoh_config
+    from orchestrator.swarm import free_port
+
+    res = runs["st"]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    got: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def on_sample(s):
+        with lock:
+            got.append((str(s.key_expr), s.payload.to_bytes()))
+
+    with zenoh.open(zenoh_config.load("router", listen=endpoint)) as session:
+        prefix = keys.replay(res.run_id, "")
+        sub = session.declare_subscriber(prefix + "**", on_sample)
+        rc, out, err = _main(capsys, "replay", res.path, "--publish", "--connect", endpoint,
+                             "--speed", 0, "--wait", 0.5, "--kind", "event", "--to", 0.05)
+        assert rc == 0, err
+        expected = [(keys.replay(res.run_id, topic), data) for topic, _t, data in
+                    logread.open_log(res.path).raw_records(
+                        [f"/agent_{i}/event" for i in range(1, 9)], None, 50_000_000)]
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            with lock:
+                if len(got) >= len(expected):
+                    break
+            time.sleep(0.05)
+        sub.undeclare()
+    assert f"published {len(expected)} records" in out
+    assert got == expected
+
+
+def test_replay_publish_paces_to_virtual_time(runs):
+    res = runs["st"]
+    r = replay.publish(res.path, speed=1.0, wait=0, t_from=0.0, t_to=0.05, kinds=("event",))
+    assert r.records > 0
+    assert r.wall_s >= 0.045  # 0.05 s of virtual time at 1x
+
+
+# ---------------------------------------------------------------------- plot
+def _png_size(path: Path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", head[16:24])
+
+
+def test_plot_one_run(runs, capsys, tmp_path):
+    rc, out, _ = _main(capsys, "plot", runs["st"].path, "-o", tmp_path / "st")
+    assert rc == 0
+    written = [Path(p) for p in out.split()]
+    assert sorted(p.stem for p in written) == sorted(plot.FIGURES)
+    for p in written:
+        assert p.stat().st_size > 10_000
+        assert _png_size(p) == plot.PIXELS[p.stem]
+
+
+def test_plot_two_runs_overlaid(runs, capsys, tmp_path):
+    rc, out, _ = _main(capsys, "plot", runs["et"].path, runs["st"].path, "-o", tmp_path / "both",
+                       "--only", "formation_error", "triggers", "messages")
+    assert rc == 0
+    written = [Path(p) for p in out.split()]
+    assert [p.stem for p in written] == ["formation_error", "triggers", "messages"]
+    for p in written:
+        assert _png_size(p) == plot.PIXELS[p.stem]
+    rc, _, err = _main(capsys, "plot", runs["st"].path, "--only", "nope", "-o", tmp_path)
+    assert rc == 2 and "nope" in err
+
+
+# ---------------------------------------------------------------------- compare
+def test_compare_matches_both_runs(runs, capsys):
+    et, st = runs["et"], runs["st"]
+    rc, out, _ = _main(capsys, "compare", et.path, st.path, "--json")
+    assert rc == 0
+    c = json.loads(out)
+    assert [r["label"] for r in c["runs"]] == ["et", "st"]
+    assert c["totals"]["messages"] == [et.total_messages, st.total_messages]
+    assert c["totals"]["triggers"] == [et.total_triggers, st.total_triggers]
+    assert c["totals"]["saving_pct"] == pytest.approx(100 * (1 - st.total_messages / et.total_messages))
+    assert [a["messages"] for a in c["agents"]] == [[x["messages"]["sent"], y["messages"]["sent"]]
+                                                    for x, y in zip(et.agents, st.agents)]
+    assert c["settling"]["settling_5pct_D0"] == [et.settling.get("settling_5pct_D0"),
+                                                 st.settling.get("settling_5pct_D0")]
+    assert c["D_final"] == [et.settling["D_final"], st.settling["D_final"]]
+    assert c["min_inter_event_s"] == [et.min_inter_event_s, st.min_inter_event_s]
+    rc, out, _ = _main(capsys, "compare", et.path, st.path)
+    assert rc == 0 and "messages, total" in out and "saving" in out
+    assert re.search(rf"messages, total\s+{et.total_messages}\s+{st.total_messages}\s+\d+\.\d%", out)
+
+
+def test_run_both_ends_with_the_comparison(capsys, tmp_path):
+    rc, out, _ = _main(capsys, "run", "--strategy", "both", "--transport", "inprocess",
+                       "--horizon", 0.02, "--out", tmp_path, "--no-progress")
+    assert rc == 0
+    tail = out[out.rindex("comparison"):]
+    assert "messages, total" in tail and "settling, 5% of D(0)" in tail
+
+
+# ---------------------------------------------------------------------- Foxglove
+def _foxglove_problems(schema: dict, where: str = "") -> list[str]:
+    """What Foxglove's JSON Schema reader (@foxglove/mcap-support parseJsonSchema) rejects:
+    an object without properties, a property whose type is not a single string, an array whose
+    items have no single type."""
+    problems = []
+    if schema.get("type") != "object" or not isinstance(schema.get("properties"), dict):
+        return [f"{where or 'root'}: not an object with properties"]
+    for name, f in schema["properties"].items():
+        path = f"{where}.{name}" if where else name
+        t = f.get("type")
+        if t == "object":
+            problems += _foxglove_problems(f, path)
+        elif t == "array":
+            it = f.get("items", {}).get("type")
+            if it not in ("boolean", "string", "number", "integer"):
+                problems.append(f"{path}: array items of type {it!r}")
+        elif t not in ("boolean", "string", "number", "integer"):
+            problems.append(f"{path}: type {t!r}")
+    return problems
+
+
+def test_schemas_are_readable_by_foxglove():
+    for name, s in SCHEMAS.items():
+        assert _foxglove_problems(s) == [], name
+
+
+def test_every_recorded_message_matches_its_schema(runs):
+    from mcap.reader import make_reader
+
+    for res in runs.values():
+        with open(res.path, "rb") as f:
+            reader = make_reader(f)
+            assert reader.get_header().profile == PROFILE
+            validators = {}
+            n = 0
+            for schema, channel, message in reader.iter_messages():
+                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+                if schema.id not in validators:
+                    s = json.loads(schema.data)
+                    jsonschema.Draft202012Validator.check_schema(s)
+                    validators[schema.id] = jsonschema.Draft202012Validator(s)
+                validators[schema.id].validate(json.loads(message.data))
+                n += 1
+        assert n > res.total_messages
+
+
+def test_foxglove_layout_refers_to_recorded_fields(runs):
+    layout = json.loads((ROOT / "foxglove" / "formation-cosim.layout.json").read_text())
+    topics = {}
+    for topic, _, rec in logread.iter_records(runs["st"].path):
+        topics.setdefault(topic, rec)
+    paths = []
+    for panel, cfg in layout["configById"].items():
+        paths += [p["value"] for p in cfg.get("paths", [])]
+        if "topicPath" in cfg:
+            paths.append(cfg["topicPath"])
+    assert any(p == "/formation.D" for p in paths)
+    assert any(p.endswith("/event.condition") for p in paths)
+    for p in paths:
+        topic, _, field = p.partition(".")
+        assert topic in topics, p
+        value = topics[topic]
+        for part in re.findall(r"[A-Za-z_]\w*|\[\d+\]", field):
+            value = value[int(part[1:-1])] if part.startswith("[") else value[part]
+        assert value is not None, p
+
+    def ids(node):
+        return [node] if isinstance(node, str) else ids(node["first"]) + ids(node["second"])
+    assert sorted(ids(layout["layout"])) == sorted(layout["configById"])
+
+
+# ---------------------------------------------------------------------- bad input
+@pytest.fixture(scope="module")
+def bad_files(runs, tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad")
+    text = d / "notes.mcap"
+    text.write_text("these are not the logs you are looking for\n")
+    data = runs["st"].path.read_bytes()
+    truncated = d / "truncated.mcap"
+    truncated.write_bytes(data[: len(data) // 2])
+    other = d / "other_tool.mcap"
+    with open(other, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="someone-else")
+        sid = w.register_schema("std_msgs/String", "ros2msg", b"string data")
+        cid = w.register_channel("/chatter", "cdr", sid)
+        w.add_message(cid, log_time=1, data=b"\x00\x01\x00\x00\x03\x00\x00\x00hi\x00", publish_time=1)
+        w.finish()
+    return {"missing": d / "missing.mcap", "not MCAP": text, "truncated": truncated,
+            "another tool": other}
+
+
+COMMANDS = [("count", "{}"), ("count", "{} --json"), ("replay", "{}"), ("replay", "{} --check"),
+            ("replay", "{} --publish --wait 0"), ("plot", "{} -o {out}"), ("compare", "{} {good}"),
+            ("compare", "{good} {}")]
+
+
+@pytest.mark.parametrize("kind", ["missing", "not MCAP", "truncated", "another tool"])
+@pytest.mark.parametrize("command,args", COMMANDS)
+def test_bad_input_is_one_line_and_exit_2(bad_files, runs, capsys, tmp_path, kind, command, args):
+    bad = bad_files[kind]
+    argv = [command] + args.format(bad, out=tmp_path, good=runs["st"].path).split()
+    rc, out, err = _main(capsys, *argv)
+    assert rc == 2, (argv, out, err)
+    lines = [ln for ln in err.splitlines() if not ln.startswith("warning:")]
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    assert str(bad) in lines[0]
+    expect = {"missing": "no such file", "not MCAP": "not an MCAP file", "truncated": "truncated",
+              "another tool": "another tool"}[kind]
+    assert expect in lines[0]
