@@ -31,31 +31,31 @@ KIND_REPLY = "reply"
 KIND_PUBLICATION = "publication"
 
 
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+def _floats(v: Any) -> bool:
+    return (type(v) is list and len(v) <= 4096 and all(type(x) is float for x in v)
+            and all(map(math.isfinite, v)))
+
+
+def _ints(v: Any) -> bool:
+    return type(v) is list and len(v) <= 65536 and all(type(x) is int for x in v)
+
+
+#: Field validators by kind. ``type(x) is int`` also rejects bool, a subclass of int.
+_CHECKS: dict[str, Any] = {
+    "str": lambda v: type(v) is str and len(v) <= 256,
+    "int": lambda v: type(v) is int,
+    "nat": lambda v: type(v) is int and v >= 0,
+    "bool": lambda v: type(v) is bool,
+    "floats": _floats,
+    "ints": _ints,
+    "list": lambda v: type(v) is list,
+    "map": lambda v: type(v) is dict,
+    "opt_str": lambda v: v is None or type(v) is str,
+}
 
 
 def _check(kind: str, v: Any) -> bool:
-    if kind == "str":
-        return isinstance(v, str) and len(v) <= 256
-    if kind == "int":
-        return _is_int(v)
-    if kind == "nat":
-        return _is_int(v) and v >= 0
-    if kind == "bool":
-        return isinstance(v, bool)
-    if kind == "floats":
-        return isinstance(v, list) and len(v) <= 4096 and all(
-            isinstance(x, float) and math.isfinite(x) for x in v)
-    if kind == "ints":
-        return isinstance(v, list) and len(v) <= 65536 and all(_is_int(x) for x in v)
-    if kind == "list":
-        return isinstance(v, list)
-    if kind == "map":
-        return isinstance(v, dict)
-    if kind == "opt_str":
-        return v is None or isinstance(v, str)
-    raise AssertionError(kind)
+    return _CHECKS[kind](v)
 
 
 class Message:
@@ -65,17 +65,25 @@ class Message:
     SPEC: ClassVar[tuple[str, ...]]
 
     def encode(self) -> bytes:
-        return msgpack.packb([self.TAG, *(getattr(self, f.name) for f in fields(self))],  # type: ignore[arg-type]
+        # packb makes a fresh Packer: a shared one is not thread-safe (an agent encodes in its
+        # main thread and in Zenoh's callback threads at once)
+        return msgpack.packb([self.TAG, *(getattr(self, name) for name in _NAMES[self.TAG])],
                              use_bin_type=True)
 
 
 _REGISTRY: dict[int, type[Message]] = {}
+_NAMES: dict[int, tuple[str, ...]] = {}
+_VALIDATORS: dict[int, tuple[tuple[str, str, Any], ...]] = {}
+_unpack = msgpack.unpackb
 
 
 def _register(cls: type[Message]) -> type[Message]:
     assert cls.TAG not in _REGISTRY
-    assert len(cls.SPEC) == len(fields(cls)), cls  # type: ignore[arg-type]
+    names = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+    assert len(cls.SPEC) == len(names), cls
     _REGISTRY[cls.TAG] = cls
+    _NAMES[cls.TAG] = names
+    _VALIDATORS[cls.TAG] = tuple((n, k, _CHECKS[k]) for n, k in zip(names, cls.SPEC))
     return cls
 
 
@@ -217,10 +225,10 @@ def decode(data: bytes, expected: type[Message] | tuple[type[Message], ...] | No
            run: str | None = None) -> Message:
     """Decode and validate one payload; `WireError` says what is wrong with it."""
     try:
-        obj = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True)
+        obj = _unpack(data, raw=False, strict_map_key=True, use_list=True)
     except Exception as exc:  # msgpack raises several unrelated types
         raise WireError(f"payload of {len(data)} bytes is not msgpack: {exc}") from None
-    if not isinstance(obj, list) or not obj or not _is_int(obj[0]):
+    if type(obj) is not list or not obj or type(obj[0]) is not int:
         raise WireError(f"payload is not a [tag, ...] array: {type(obj).__name__}")
     cls = _REGISTRY.get(obj[0])
     if cls is None:
@@ -231,11 +239,12 @@ def decode(data: bytes, expected: type[Message] | tuple[type[Message], ...] | No
             names = ", ".join(c.__name__ for c in exp)
             raise WireError(f"got a {cls.__name__}; expected {names}")
     values = obj[1:]
-    if len(values) != len(cls.SPEC):
-        raise WireError(f"{cls.__name__} has {len(values)} fields; expected {len(cls.SPEC)}")
-    for f, kind, v in zip(fields(cls), cls.SPEC, values):  # type: ignore[arg-type]
-        if not _check(kind, v):
-            raise WireError(f"{cls.__name__}.{f.name} = {str(v)[:60]!r}: expected {kind}")
+    checks = _VALIDATORS[obj[0]]
+    if len(values) != len(checks):
+        raise WireError(f"{cls.__name__} has {len(values)} fields; expected {len(checks)}")
+    for (name, kind, ok), v in zip(checks, values):
+        if not ok(v):
+            raise WireError(f"{cls.__name__}.{name} = {str(v)[:60]!r}: expected {kind}")
     msg = cls(*values)
     if run is not None and getattr(msg, "run", run) != run:
         raise WireError(f"{cls.__name__} is for run {msg.run!r}; this is run {run!r}")  # type: ignore[attr-defined]

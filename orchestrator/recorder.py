@@ -123,9 +123,12 @@ class Recorder:
         self._w.add_message(self._chan[topic], log_time=t_ns, data=_dumps(obj), publish_time=t_ns)
 
     def message(self, t_ns: int, sender: int, receiver: int, kind: str, nbytes: int) -> None:
-        self._put(f"/agent_{sender}/message", t_ns,
-                  {"t": t_ns / 1e9, "t_ns": t_ns, "sender": sender, "receiver": receiver,
-                   "kind": kind, "bytes": nbytes})
+        # The hot path (every message of a run): formatted directly, the same JSON that
+        # json.dumps gives for {"t", "t_ns", "sender", "receiver", "kind", "bytes"}.
+        data = (f'{{"t":{t_ns / 1e9!r},"t_ns":{t_ns},"sender":{sender},"receiver":{receiver},'
+                f'"kind":"{kind}","bytes":{nbytes}}}').encode()
+        self._w.add_message(self._chan[f"/agent_{sender}/message"], log_time=t_ns, data=data,
+                            publish_time=t_ns)
 
     def event(self, agent: int, ev: dict) -> None:
         self._put(f"/agent_{agent}/event", ev["t_ns"], ev)

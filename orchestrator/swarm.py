@@ -16,12 +16,13 @@ from __future__ import annotations
 import os
 import queue
 import secrets
+import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
-from typing import Protocol
+from typing import Any, Protocol
 
 from agent import keys, wire
 from agent.config import AgentConfig
@@ -131,6 +132,111 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+class Launcher:
+    """The orchestrator's end of ``python -m agent.launcher`` (a forkserver preloaded with the
+    agent's imports): start agents as forks of it, learn when they end."""
+
+    def __init__(self, env: dict[str, str] | None = None, start_timeout: float = 60.0) -> None:
+        self._p = subprocess.Popen([sys.executable, "-m", "agent.launcher"], stdin=subprocess.PIPE,
+                                   stdout=subprocess.PIPE, env=env, text=True, bufsize=1)
+        self._cond = threading.Condition()
+        self._pids: dict[int, int] = {}
+        self.exits: dict[int, int] = {}
+        self._ready = False
+        self._reader = threading.Thread(target=self._read, name="launcher-reader", daemon=True)
+        self._reader.start()
+        self.start_timeout = start_timeout
+
+    def _read(self) -> None:
+        assert self._p.stdout is not None
+        for line in self._p.stdout:
+            parts = line.split()
+            with self._cond:
+                if parts == ["ready"]:
+                    self._ready = True
+                elif len(parts) == 3 and parts[0] == "pid":
+                    self._pids[int(parts[1])] = int(parts[2])
+                elif len(parts) == 3 and parts[0] == "exit":
+                    self.exits[int(parts[1])] = int(parts[2])
+                self._cond.notify_all()
+        with self._cond:
+            self._ready = None  # type: ignore[assignment]  (the launcher is gone)
+            self._cond.notify_all()
+
+    def spawn(self, agent_id: int, endpoint: str, run: str, timeout: float) -> "LaunchedAgent":
+        assert self._p.stdin is not None
+        with self._cond:
+            self._pids.pop(agent_id, None)
+        try:
+            self._p.stdin.write(f"spawn {agent_id} {endpoint} {run} {timeout!r}\n")
+            self._p.stdin.flush()
+        except (BrokenPipeError, OSError) as exc:
+            raise RunError(f"the agent launcher is gone ({exc})") from None
+        deadline = time.monotonic() + self.start_timeout
+        with self._cond:
+            while agent_id not in self._pids:
+                if self._ready is None or time.monotonic() > deadline:
+                    raise RunError(f"the agent launcher did not start agent {agent_id} "
+                                   f"(launcher exit code {self._p.poll()})")
+                self._cond.wait(0.1)
+            return LaunchedAgent(self, self._pids[agent_id])
+
+    def wait_exit(self, pid: int, timeout: float | None) -> int | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while pid not in self.exits:
+                left = None if deadline is None else deadline - time.monotonic()
+                if (left is not None and left <= 0) or self._ready is None:
+                    break
+                self._cond.wait(left if left is not None else 0.1)
+            return self.exits.get(pid)
+
+    def close(self) -> None:
+        """Close the launcher's input: it exits (its agents must have been stopped already)."""
+        try:
+            if self._p.stdin is not None:
+                self._p.stdin.close()
+        except OSError:
+            pass
+        try:
+            self._p.wait(2.0)
+        except subprocess.TimeoutExpired:
+            self._p.kill()
+            self._p.wait()
+        self._reader.join(1.0)
+
+
+class LaunchedAgent:
+    """An agent forked by the `Launcher`, with the part of `subprocess.Popen`'s API used here."""
+
+    def __init__(self, launcher: Launcher, pid: int) -> None:
+        self._l = launcher
+        self.pid = pid
+
+    def poll(self) -> int | None:
+        with self._l._cond:
+            return self._l.exits.get(self.pid)
+
+    def wait(self, timeout: float | None = None) -> int:
+        code = self._l.wait_exit(self.pid, timeout)
+        if code is None:
+            raise subprocess.TimeoutExpired("agent", timeout or 0.0)
+        return code
+
+    def _signal(self, sig: int) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def terminate(self) -> None:
+        self._signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self._signal(signal.SIGKILL)
+
+
 class ZenohSwarm:
     """Agents as OS processes talking over Zenoh, through the embedded router or ``connect``.
 
@@ -143,15 +249,19 @@ class ZenohSwarm:
     POLL_S = 0.2
 
     def __init__(self, n_agents: int, *, run: str | None = None, connect: str | None = None,
-                 timeout: float = 10.0, start_timeout: float = 60.0) -> None:
+                 timeout: float = 10.0, start_timeout: float = 60.0, launcher: str = "fork") -> None:
+        if launcher not in ("fork", "exec"):
+            raise RunError(f"launcher must be 'fork' or 'exec'; got {launcher!r}")
         self.run = run or new_run_id()
+        self.launcher = launcher
+        self._launcher: Launcher | None = None
         self.n = n_agents
         self.timeout = timeout
         self.start_timeout = start_timeout
         self.connect = connect
         self.endpoint = connect
         self.session = None
-        self.procs: dict[int, subprocess.Popen] = {}
+        self.procs: dict[int, Any] = {}     # subprocess.Popen or LaunchedAgent
         self._alive: set[int] = set()
         self._lost: list[int] = []           # agents whose token disappeared after start-up
         self._started = False
@@ -217,13 +327,19 @@ class ZenohSwarm:
         # Agents answer their neighbours before the orchestrator gives up on them, so that a hung
         # agent is named by the neighbour that waited for it rather than the neighbour itself.
         agent_timeout = max(0.1, 0.7 * self.timeout)
+        if self.launcher == "fork":
+            self._launcher = Launcher(env, self.start_timeout)
         for cfg in configs:
-            # Own session (process group): a Ctrl-C in the terminal reaches the orchestrator
-            # only, which then stops the agents and finishes the log.
-            self.procs[cfg.agent_id] = subprocess.Popen(
-                [sys.executable, "-m", "agent", "--connect", str(self.endpoint), "--run", self.run,
-                 "--id", str(cfg.agent_id), "--timeout", repr(agent_timeout)],
-                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+            if self._launcher is not None:
+                self.procs[cfg.agent_id] = self._launcher.spawn(cfg.agent_id, str(self.endpoint), self.run,
+                                                                agent_timeout)
+            else:
+                # Own session (process group): a Ctrl-C in the terminal reaches the orchestrator
+                # only, which then stops the agents and finishes the log.
+                self.procs[cfg.agent_id] = subprocess.Popen(
+                    [sys.executable, "-m", "agent", "--connect", str(self.endpoint), "--run", self.run,
+                     "--id", str(cfg.agent_id), "--timeout", repr(agent_timeout)],
+                    stdin=subprocess.DEVNULL, env=env, start_new_session=True)
         ids = {c.agent_id for c in configs}
         deadline = time.monotonic() + self.start_timeout
         with self._alive_cond:
@@ -342,6 +458,9 @@ class ZenohSwarm:
                 p.kill()  # also ends a SIGSTOPped agent
                 p.wait()
         self.procs.clear()
+        if self._launcher is not None:
+            self._launcher.close()
+            self._launcher = None
         for d in reversed(self._declared):
             try:
                 d.undeclare()

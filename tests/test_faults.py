@@ -42,6 +42,16 @@ def children(pid: int) -> list[int]:
     return out
 
 
+def descendants(pid: int) -> list[int]:
+    """Children, grandchildren, ... of ``pid`` (agents are forks of the launcher, a child)."""
+    out, todo = [], [pid]
+    while todo:
+        kids = children(todo.pop())
+        out += kids
+        todo += kids
+    return out
+
+
 def alive(pid: int) -> bool:
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -107,12 +117,13 @@ def _start_cli(tmp_path: Path) -> subprocess.Popen:
 
 
 def _wait_agents(proc: subprocess.Popen, n: int = 8, limit: float = 30.0) -> list[int]:
+    """The agents (and their launcher) of a CLI run, once the run is under way."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < limit:
-        kids = children(proc.pid)
-        if len(kids) >= n:
-            time.sleep(3.0)  # well into the run (Init imports scipy in every agent)
-            return children(proc.pid)
+        kids = descendants(proc.pid)
+        if len(kids) >= n + 1:
+            time.sleep(2.0)  # into the run
+            return descendants(proc.pid)
         time.sleep(0.05)
     raise AssertionError("the agents did not start")
 
