@@ -10,6 +10,7 @@ It never reads wall-clock time for the model; timeouts only guard against dead p
 from __future__ import annotations
 
 import argparse
+import os
 import queue
 import signal
 import sys
@@ -141,7 +142,24 @@ class ZenohNet:
 
 
 def serve(connect: str, run: str, agent_id: int, timeout: float = 10.0) -> int:
-    """Run one agent until the orchestrator says Stop, or disappears. Returns the exit code."""
+    """Run one agent until the orchestrator says Stop, or disappears. Returns the exit code.
+
+    With ``FORMATION_COSIM_PROFILE=DIR`` set, the agent's command loop runs under cProfile and
+    writes ``DIR/agent_<id>.prof`` (for ``python -m pstats`` or snakeviz) when it ends.
+    """
+    prof_dir = os.environ.get("FORMATION_COSIM_PROFILE")
+    if prof_dir:
+        import cProfile
+
+        prof = cProfile.Profile()
+        try:
+            return prof.runcall(_serve, connect, run, agent_id, timeout)
+        finally:
+            prof.dump_stats(os.path.join(prof_dir, f"agent_{agent_id}.prof"))
+    return _serve(connect, run, agent_id, timeout)
+
+
+def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
     import zenoh
 
     from . import zenoh_config

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import heapq
 import math
+import queue
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -220,7 +222,7 @@ def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
             bar.update((min(t_ns, horizon_ns) - clock["t"]) / NS)
         clock["t"] = max(clock["t"], min(t_ns, horizon_ns))
 
-    def absorb(reports: dict[int, wire.Report]) -> None:
+    def record(reports: dict[int, wire.Report]) -> None:
         for i in sorted(reports):
             r = reports[i]
             for ev in r.events:
@@ -242,6 +244,8 @@ def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
             tele.add(i, r.telemetry)
         tele.flush()
 
+    # Over Zenoh the orchestrator mostly waits for agents: record on a second thread meanwhile.
+    absorb = _Absorber(record, threaded=transport == "zenoh")
     wall0 = time.perf_counter()
     error: BaseException | None = None
     try:
@@ -253,9 +257,11 @@ def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
         else:
             _monitored_loop(swarm, scenario, horizon_ns, absorb, advance)
         absorb(swarm.command({i: wire.Finish(swarm.run, horizon_ns).encode() for i in tallies}, "Finish"))
+        absorb.drain()
         advance(horizon_ns)
     except BaseException as exc:
         error = exc
+        absorb.drain(reraise=False)  # everything received is recorded before the error record
         agent = getattr(exc, "agent", None)
         what = (f"{type(exc).__name__}: {exc}" if isinstance(exc, Exception)
                 else "interrupted")  # KeyboardInterrupt (SIGINT), SIGTERM, SystemExit
@@ -270,6 +276,7 @@ def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
         try:
             swarm.close()
         finally:
+            absorb.drain(reraise=False)
             wall = time.perf_counter() - wall0
             t_arr, D_arr = np.array(tele.t), np.array(tele.D)
             result = RunResult(
@@ -283,6 +290,62 @@ def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
                              "completed": error is None, "virtual_time_reached_s": clock["t"] / NS},
             })
     return result
+
+
+class _Absorber:
+    """Hands the agents' reports to ``record``, on a second thread when ``threaded`` (FIFO, so
+    the log is the same either way). `drain` waits until everything handed over is recorded."""
+
+    def __init__(self, record: Callable[[dict], None], threaded: bool) -> None:
+        self._record = record
+        self._error: BaseException | None = None
+        self._q: queue.SimpleQueue | None = None
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._q = queue.SimpleQueue()
+            self._idle = threading.Event()
+            self._idle.set()
+            self._pending = 0
+            self._lock = threading.Lock()
+            self._thread = threading.Thread(target=self._work, name="recorder", daemon=True)
+            self._thread.start()
+
+    def __call__(self, reports: dict) -> None:
+        if self._error is not None:
+            raise self._error
+        if self._q is None:
+            self._record(reports)
+            return
+        with self._lock:
+            self._pending += 1
+            self._idle.clear()
+        self._q.put(reports)
+
+    def _work(self) -> None:
+        assert self._q is not None
+        while True:
+            reports = self._q.get()
+            if reports is None:
+                return
+            try:
+                if self._error is None:
+                    self._record(reports)
+            except BaseException as exc:  # surfaced on the main thread
+                self._error = exc
+            with self._lock:
+                self._pending -= 1
+                if self._pending == 0:
+                    self._idle.set()
+
+    def drain(self, reraise: bool = True) -> None:
+        if self._q is not None:
+            self._idle.wait()
+            if self._thread is not None and self._thread.is_alive() and not reraise:
+                self._q.put(None)
+                self._thread.join()
+                self._q = None
+        if reraise and self._error is not None:
+            raise self._error
 
 
 def _scheduled_loop(swarm: Swarm, scenario: Any, nbrs: dict[int, tuple[tuple[int, float], ...]],
