@@ -297,7 +297,7 @@ def bad_scalar(draw) -> Case:
     d = base()
     d[sec][key] = value
     want = (field,)
-    if field == "run.horizon" and _is_num(value) and math.isfinite(value) and 0 < value < 1e-4:
+    if field == "run.horizon" and isinstance(value, float) and math.isfinite(value) and 0 < value < 1e-4:
         want = (field, "run.monitor_period")
     return d, want, f"{field} = {value!r}"
 
@@ -686,7 +686,7 @@ def _broken_toml(draw) -> str | bytes:
         j = draw(st.sampled_from([m for m, ln in enumerate(lines) if ln.startswith("[")]))
         lines[j] = lines[j].rstrip("]")
     elif kind == "garbage":
-        junk = draw(st.text(alphabet="=[]{}\"'#,.:;!@$%^&*() \t", min_size=1, max_size=12))
+        junk = draw(st.text(alphabet="=[]{}\"',.:;!@$%^&*() \t", min_size=1, max_size=12))  # no '#'
         lines.insert(k, junk + " = = ")
     elif kind == "no_value":
         lines[k] = lines[k].split("=")[0] + "="
