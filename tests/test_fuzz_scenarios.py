@@ -51,6 +51,14 @@ _FUZZ = settings(deadline=None, database=None,
 def fuzz(n: int) -> settings:
     return settings(_FUZZ, max_examples=n)
 
+@pytest.fixture(scope="module", autouse=True)
+def _remove_the_files():
+    yield
+    import shutil
+
+    shutil.rmtree(WORK, ignore_errors=True)
+
+
 #: How many bad files each generating test wrote (test_at_least_500_bad_files sums them).
 GENERATED: dict[str, int] = {}
 
