@@ -811,8 +811,9 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
         p.add("run.horizon", run["horizon"], f"expected a horizon <= {MAX_HORIZON:g} s")
         horizon = None
     strategy = run["strategy"]
-    if strategy not in STRATEGIES:
-        p.add("run.strategy", strategy, f"expected one of {', '.join(map(repr, STRATEGIES))}")
+    if not _known_strategy(strategy):
+        p.add("run.strategy", strategy, f"expected 'both' or a registered triggering rule "
+                                        f"({', '.join(map(repr, _rule_names()))})")
     if horizon is not None and horizon < CLOCK_RESOLUTION:
         p.add("run.horizon", run["horizon"],
               f"expected a horizon >= {CLOCK_RESOLUTION:g} s (the virtual clock counts ns)")
@@ -885,6 +886,28 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
         horizon=horizon, strategy=strategy, monitor_period=monitor, reading_14=reading,
         record_period=record, _raw=clean,
     )
+
+
+def _rule_names() -> list[str]:
+    from agent.rules import RULES
+
+    return sorted(RULES)
+
+
+def _known_strategy(name: object) -> bool:
+    """'both' (et, then st) or any registered rule, plugins of FORMATION_COSIM_RULES included."""
+    if not isinstance(name, str):
+        return False
+    if name == "both":
+        return True
+    from agent.errors import AgentError
+    from agent.rules import get_rule
+
+    try:
+        get_rule(name)
+    except AgentError:
+        return False
+    return True
 
 
 def _poles(p: _Problems, value: object, n: int | None) -> tuple | None:
