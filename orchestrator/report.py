@@ -7,7 +7,9 @@ from typing import Any
 
 
 def _fmt_s(v: float | None) -> str:
-    return "-" if v is None else f"{v:.4f} s"
+    if v is None:
+        return "-"
+    return f"{v:.4f} s" if v >= 0.01 else f"{v * 1e3:.4g} ms"
 
 
 def tally_table(t: dict[str, Any], title: str | None = None) -> str:
