@@ -16,7 +16,7 @@ from typing import Sequence
 from .errors import LogError, OrchestratorError, RunError, ScenarioError
 
 #: Subcommands, in the order --help lists them.
-COMMANDS = ["run", "design", "count", "replay", "plot", "compare", "sweep"]
+COMMANDS = ["run", "design", "count", "replay", "plot", "compare", "sweep", "bench"]
 
 EXAMPLES = """examples:
   python -m orchestrator run

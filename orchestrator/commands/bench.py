@@ -1,0 +1,70 @@
+"""`bench`: what the co-simulation costs on this machine against the raw Zenoh transport."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+EXAMPLES = """examples:
+  python -m orchestrator bench --quick             # about 20 s: every figure, small sizes
+  python -m orchestrator bench --repeat 3          # several minutes: N = 8, 32, 64 (+128 in-process)
+  python -m orchestrator bench --sizes 8,32 --json > bench.json
+  python -m orchestrator bench --full              # N = 128 over Zenoh too
+
+Sections: (a) raw Zenoh round trips and 3-neighbour fan-out, (b) the paper scenario under ST
+over Zenoh and in-process (cost per event against (a)), (c) agent start-up and memory per agent,
+(d) ET cost per monitoring check, (e) scale: ST against N and against the number of events.
+Figures are medians over --repeat runs with their spread [min-max]; progress goes to stderr.
+"""
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated agent counts, e.g. 8,32,64") from None
+    if not sizes or min(sizes) < 3:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected agent counts >= 3")
+    return sizes
+
+
+def _positive(text: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
+    return k
+
+
+def add_parser(sub) -> None:
+    b = sub.add_parser("bench", help="measure the co-simulation's costs against raw Zenoh on this machine",
+                       description="Measure, in one run and side by side: raw Zenoh latencies, the paper "
+                                   "scenario's cost per event (ST, Zenoh and in-process), agent start-up "
+                                   "and memory, the ET cost per check, and how wall time grows with N "
+                                   "and with the number of events.",
+                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    b.add_argument("--repeat", type=_positive, default=1, help="repeat each figure K times (default 1)")
+    b.add_argument("--quick", action="store_true",
+                   help="short horizons, fewer samples, N = 8 and 16 (a smoke run)")
+    b.add_argument("--sizes", type=_sizes, default=None,
+                   help="agent counts for start-up and scale (default 8,32,64; --quick: 8,16)")
+    b.add_argument("--samples", type=_positive, default=None,
+                   help="latency samples per Zenoh figure (default 500; --quick: 100)")
+    b.add_argument("--full", action="store_true",
+                   help="also run N = 128 over Zenoh (default: in-process only)")
+    b.add_argument("--json", action="store_true", help="print the results as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..bench import format_report, run_bench, settings
+
+    cfg = settings(repeat=args.repeat, quick=args.quick, sizes=args.sizes, full=args.full,
+                   samples=args.samples)
+    res = run_bench(cfg)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(format_report(res))
+    return 0
