@@ -183,18 +183,22 @@ def log_path(out_dir: str | Path, scenario: Any, rule: str) -> Path:
 
 def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
         out_dir: str | Path = "logs", path: str | Path | None = None, connect: str | None = None,
-        timeout: float = 10.0, progress: bool | None = None,
+        listen: str | None = None, launcher: str = "fork", run_id: str | None = None,
+        timeout: float = 10.0, start_timeout: float = 60.0, progress: bool | None = None,
         on_swarm: Callable[[Swarm], None] | None = None) -> RunResult:
     """Run ``rule`` ("st", "et", ...) on ``scenario`` and record it; returns the counts and figures.
 
-    ``transport`` is "zenoh" (agent processes) or "inprocess". The MCAP file is finished, with
+    ``transport`` is "zenoh" (agent processes) or "inprocess". Over Zenoh, ``launcher`` says how
+    agents start ("fork", "exec", or "none": by hand, with ``run_id`` and the router endpoint,
+    ``listen`` for the embedded router or ``connect`` for yours). The MCAP file is finished, with
     its summary and an error record, even when the run fails; the error is then re-raised.
     """
     rule_cls = get_rule(rule)
     if transport == "zenoh":
-        swarm: Swarm = ZenohSwarm(scenario.n_agents, connect=connect, timeout=timeout)
+        swarm: Swarm = ZenohSwarm(scenario.n_agents, run=run_id, connect=connect, listen=listen,
+                                  timeout=timeout, start_timeout=start_timeout, launcher=launcher)
     elif transport == "inprocess":
-        swarm = InProcessSwarm()
+        swarm = InProcessSwarm(run_id)
     else:
         raise RunError(f"transport must be 'zenoh' or 'inprocess'; got {transport!r}")
     path = Path(path) if path is not None else log_path(out_dir, scenario, rule)

@@ -237,6 +237,11 @@ class LaunchedAgent:
         self._signal(signal.SIGKILL)
 
 
+#: How agent processes are started: forks of a preloaded launcher, fresh ``python -m agent``
+#: interpreters, or not at all (started by hand, e.g. on other hosts, with the printed command).
+LAUNCHERS = ("fork", "exec", "none")
+
+
 class ZenohSwarm:
     """Agents as OS processes talking over Zenoh, through the embedded router or ``connect``.
 
@@ -249,9 +254,13 @@ class ZenohSwarm:
     POLL_S = 0.2
 
     def __init__(self, n_agents: int, *, run: str | None = None, connect: str | None = None,
-                 timeout: float = 10.0, start_timeout: float = 60.0, launcher: str = "fork") -> None:
-        if launcher not in ("fork", "exec"):
-            raise RunError(f"launcher must be 'fork' or 'exec'; got {launcher!r}")
+                 timeout: float = 10.0, start_timeout: float = 60.0, launcher: str = "fork",
+                 listen: str | None = None) -> None:
+        if launcher not in LAUNCHERS:
+            raise RunError(f"launcher must be one of {', '.join(LAUNCHERS)}; got {launcher!r}")
+        if listen is not None and connect is not None:
+            raise RunError("give either listen (embedded router) or connect (your router), not both")
+        self.listen = listen
         self.run = run or new_run_id()
         self.launcher = launcher
         self._launcher: Launcher | None = None
@@ -282,6 +291,14 @@ class ZenohSwarm:
             except zenoh.ZError as exc:
                 raise RunError(f"cannot connect to the Zenoh router at {self.connect}: "
                                f"{_zenoh_reason(exc)} (is a router listening there?)") from None
+            return
+        if self.listen is not None:
+            try:
+                self.session = zenoh.open(zenoh_config.load("router", listen=self.listen))
+            except zenoh.ZError as exc:
+                raise RunError(f"cannot open the embedded Zenoh router on {self.listen}: "
+                               f"{_zenoh_reason(exc)} (port busy?)") from None
+            self.endpoint = self.listen
             return
         last: Exception | None = None
         for _ in range(5):  # the free port may be taken between the probe and the bind
@@ -329,7 +346,13 @@ class ZenohSwarm:
         agent_timeout = max(0.1, 0.7 * self.timeout)
         if self.launcher == "fork":
             self._launcher = Launcher(env, self.start_timeout)
+        elif self.launcher == "none":
+            print(f"run {self.run}: waiting for {len(configs)} agents to connect to {self.endpoint}; "
+                  f"start each with\n  python -m agent --connect {self.endpoint} --run {self.run} "
+                  f"--id I --timeout {agent_timeout:g}\nfor I in 1..{len(configs)}", file=sys.stderr, flush=True)
         for cfg in configs:
+            if self.launcher == "none":
+                continue
             if self._launcher is not None:
                 self.procs[cfg.agent_id] = self._launcher.spawn(cfg.agent_id, str(self.endpoint), self.run,
                                                                 agent_timeout)
@@ -436,12 +459,19 @@ class ZenohSwarm:
     def close(self) -> None:
         """Stop every agent (Stop command, then SIGTERM, then SIGKILL) and close the session.
         Every agent process is gone within about 2 s, whatever state it was in."""
-        live = [i for i, p in self.procs.items() if p.poll() is None]
+        if self.launcher == "none":  # agents started by hand: we know them by their tokens
+            with self._alive_cond:
+                live = sorted(self._alive)
+        else:
+            live = [i for i, p in self.procs.items() if p.poll() is None]
         if self.session is not None and live:
             try:
-                for i in live:
-                    self.session.get(keys.key(self.run, i, "ctl"), lambda r: None,
-                                     payload=wire.Stop(self.run).encode(), timeout=0.5)
+                pending = [self.session.get(keys.key(self.run, i, "ctl"),
+                                            payload=wire.Stop(self.run).encode(), timeout=0.5)
+                           for i in live]
+                for h in pending:  # their answers (at most 0.5 s): then each agent is leaving
+                    for _ in h:
+                        pass
             except Exception:  # the router may be in trouble; the signals below still work
                 pass
         deadline = time.monotonic() + 1.0

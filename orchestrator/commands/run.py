@@ -12,6 +12,8 @@ EXAMPLES = """examples:
   python -m orchestrator run --strategy st --transport inprocess --horizon 0.5
   python -m orchestrator run my_scenario.toml --seed 3 --out logs/
   python -m orchestrator run --monitor-period 5e-5 --strategy et
+  python -m orchestrator run --strategy st --launch none --listen tcp/0.0.0.0:7447 --run-id demo1
+      # then on each host: python -m agent --connect tcp/<this host>:7447 --run demo1 --id I
 """
 
 
@@ -32,6 +34,16 @@ def add_parser(sub) -> None:
                    help="ET monitoring period in s (default 1e-4)")
     r.add_argument("--connect", default=None,
                    help="Zenoh router endpoint to use instead of the embedded one, e.g. tcp/127.0.0.1:7447")
+    r.add_argument("--listen", default=None,
+                   help="endpoint of the embedded router (default: a free port of 127.0.0.1), e.g. "
+                        "tcp/0.0.0.0:7447 for agents on other hosts")
+    r.add_argument("--launch", choices=("fork", "exec", "none"), default="fork",
+                   help="how agent processes start: forks of a preloaded launcher (default, fast), "
+                        "fresh interpreters, or none: start them yourself with the printed command")
+    r.add_argument("--run-id", default=None, dest="run_id",
+                   help="run id (default: random); agents started by hand need it")
+    r.add_argument("--start-timeout", type=float, default=None, dest="start_timeout",
+                   help="seconds to wait for the agents to come up (default 60; 600 with --launch none)")
     r.add_argument("--timeout", type=float, default=10.0,
                    help="seconds an agent may take to answer a command (default 10)")
     r.add_argument("--json", action="store_true", help="print the results as JSON")
@@ -58,12 +70,17 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         raise ScenarioError([("strategy", unknown[0], f"one of both, {', '.join(sorted(RULES))}")],
                             "--strategy")
+    if args.launch == "none" and len(strategies) > 1:
+        raise ScenarioError([("--strategy", "both", "one strategy with --launch none (the agents "
+                              "you start serve one run)")], "command line")
+    start_timeout = args.start_timeout or (600.0 if args.launch == "none" else 60.0)
     dz = design(sc)
     require_runnable(dz)
     results = []
     for s in strategies:
         res = simulation.run(sc, dz, s, transport=args.transport, out_dir=args.out,
-                             connect=args.connect, timeout=args.timeout,
+                             connect=args.connect, listen=args.listen, launcher=args.launch,
+                             run_id=args.run_id, timeout=args.timeout, start_timeout=start_timeout,
                              progress=False if args.no_progress else None)
         results.append(res)
         if not args.json:
