@@ -93,7 +93,8 @@ class ZenohNet:
             express=True)
         for j in neighbours:
             self._subscribers.append(self.session.declare_subscriber(
-                keys.key(self.run, j, "est"), lambda s, j=j: self._on_estimate(j, s)))
+                keys.key(self.run, j, "est"),
+                zenoh.handlers.Callback(lambda s, j=j: self._on_estimate(j, s), indirect=False)))
 
     def _on_estimate(self, j: int, sample) -> None:
         data = sample.payload.to_bytes()
@@ -186,10 +187,14 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
 
     signal.signal(signal.SIGTERM, on_term)
     try:
-        declared.append(session.declare_queryable(keys.key(run, agent_id, "state"), net.on_state_query))
+        # Callbacks run on Zenoh's own threads (indirect=False): a hand-off to a Python thread per
+        # query cost ~150 us on each message of an event.
+        declared.append(session.declare_queryable(
+            keys.key(run, agent_id, "state"), zenoh.handlers.Callback(net.on_state_query, indirect=False)))
         # A callback hands each command to this thread: a blocking zenoh `recv()` here would keep
         # the neighbours' state queries (served on Zenoh's threads) waiting.
-        declared.append(session.declare_queryable(keys.key(run, agent_id, "ctl"), commands.put))
+        declared.append(session.declare_queryable(
+            keys.key(run, agent_id, "ctl"), zenoh.handlers.Callback(commands.put, indirect=False)))
         declared.append(session.liveliness().declare_subscriber(
             keys.orchestrator_alive(run), on_orchestrator))
         declared.append(session.liveliness().declare_token(keys.alive(run, agent_id)))

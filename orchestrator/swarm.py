@@ -414,7 +414,8 @@ class ZenohSwarm:
                     keys.key(self.run, i, "ctl"),
                     zenoh.handlers.Callback(
                         lambda r, i=i: events.put(("reply", i, r.ok.payload.to_bytes() if r.ok is not None else None)),
-                        drop=lambda i=i: events.put(("done", i, None))),
+                        drop=lambda i=i: events.put(("done", i, None)),
+                        indirect=False),  # runs on Zenoh's thread: it only queues the bytes
                     payload=p, timeout=timeout)
             return self._wait(commands, events, what, timeout)
         finally:
