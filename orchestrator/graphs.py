@@ -107,17 +107,7 @@ class Graph:
 
     def is_connected(self) -> bool:
         """Assumption 1. A single node is connected; an empty graph is not."""
-        if self.n == 0:
-            return False
-        seen = {1}
-        stack = [1]
-        while stack:
-            k = stack.pop()
-            for j, _ in self._neighbours[k - 1]:
-                if j not in seen:
-                    seen.add(j)
-                    stack.append(j)
-        return len(seen) == self.n
+        return self.n > 0 and len(self.components()) == 1
 
     def components(self) -> list[list[int]]:
         """Connected components, each a sorted list of nodes."""
