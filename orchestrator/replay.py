@@ -323,7 +323,9 @@ def check(path: str | Path | Log, *, progress: bool = False) -> CheckResult:
         [f"/agent_{i}/{w}" for i in range(1, sc.n_agents + 1) for w in ("event", "message")]))
     with tempfile.TemporaryDirectory(prefix="cosim-check-") as tmp:
         out = Path(tmp) / "rerun.mcap"
-        res = simulation.run(sc, design(sc), rule, transport="inprocess", path=out, progress=progress)
+        # the recorded run id: it is inside every payload, so its length sets the message sizes
+        res = simulation.run(sc, design(sc), rule, transport="inprocess", path=out, progress=progress,
+                             run_id=str(info["run_id"]) if info.get("run_id") else None)
         rerun_e, rerun_m = _split(open_log(out).records(
             [f"/agent_{i}/{w}" for i in range(1, sc.n_agents + 1) for w in ("event", "message")]))
     if not complete and recorded_e:  # the re-run goes to the horizon; compare the recorded span

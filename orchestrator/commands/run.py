@@ -41,7 +41,8 @@ def add_parser(sub) -> None:
                    help="how agent processes start: forks of a preloaded launcher (default, fast), "
                         "fresh interpreters, or none: start them yourself with the printed command")
     r.add_argument("--run-id", default=None, dest="run_id",
-                   help="run id (default: random); agents started by hand need it")
+                   help="run id (default: 8 random hex digits); agents started by hand need it. "
+                        "It is in every payload: ids of another length change message sizes")
     r.add_argument("--start-timeout", type=float, default=None, dest="start_timeout",
                    help="seconds to wait for the agents to come up (default 60; 600 with --launch none)")
     r.add_argument("--timeout", type=float, default=10.0,
