@@ -258,7 +258,7 @@ def design(scenario: Scenario) -> Design:
     peak, peak_t = _exp_peak(AGC)
     a_max = alpha / (delta * alpha / 2 + norm_PGC)
 
-    a, tau, sigma, m1, m2 = s.a, s.tau, s.sigma, s.m1, s.m2
+    a, tau, m1, m2 = s.a, s.tau, s.m1, s.m2
     M1 = M2 = M3 = None
     if a is not None:
         M1 = -alpha + alpha * delta * a / 2 + a * norm_PGC

@@ -123,14 +123,6 @@ def compare_table(c: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def saving_line(et: Any, st: Any) -> str:
-    """Messages of ST against ET."""
-    m_et, m_st = et.total_messages, st.total_messages
-    pct = 100.0 * (1 - m_st / m_et) if m_et else float("nan")
-    return (f"messages: {st.strategy} {m_st} vs {et.strategy} {m_et}: {st.strategy} saves {pct:.1f}% "
-            f"({m_et - m_st} fewer)")
-
-
 def pipe_safe(run):
     """Wrap a command's ``run(args)``: output piped into ``head`` and closed early is not an error."""
     import functools

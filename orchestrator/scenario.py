@@ -41,7 +41,6 @@ __all__ = [
     "Formation",
     "Scenario",
     "RUN_DEFAULTS",
-    "STRATEGIES",
     "READINGS_14",
     "builtin_scenarios",
     "load_scenario",
@@ -51,7 +50,6 @@ __all__ = [
     "place_observer",
 ]
 
-STRATEGIES = ("st", "et", "both")
 READINGS_14 = ("stale", "literal")
 RUN_DEFAULTS: dict[str, Any] = {
     "horizon": 1.5,
