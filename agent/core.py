@@ -49,6 +49,7 @@ class Segment:
     p_before: np.ndarray     # the p held before t0 (what a same-instant sample query reports)
     u_c: np.ndarray          # alpha K p_i(t_k)
     eps_k: np.ndarray        # eps_i(t_k), for the stale reading of (14)
+    s0: np.ndarray           # [x~; u_c; E] at t0, the state `Propagator.transition` maps
 
 
 class AgentCore:
@@ -61,15 +62,15 @@ class AgentCore:
         self.rule = get_rule(cfg.rule)(cfg)
         self.mode = self.rule.mode
         self.prop = Propagator(cfg.A, cfg.B, cfg.C, cfg.G, cache_size=16384)
-        self.prop.maps(1)  # imports scipy's expm now, not inside the first neighbour query
+        self.prop.transition(1)  # imports scipy's expm now, not inside the first neighbour query
         self.h_exprs = tuple(parse(s) for s in cfg.formation)
         self.neighbour_ids = tuple(j for j, _ in cfg.neighbours)
         self.weights = dict(cfg.neighbours)
         n, m = cfg.n, cfg.B.shape[1]
         h0 = self.h(self.id, 0)
         zeros = np.zeros(n)
-        self.seg = Segment(0, cfg.x0 - h0, cfg.x0 - cfg.xhat0, zeros, zeros, np.zeros(m),
-                           cfg.C @ (cfg.x0 - cfg.xhat0))
+        self.seg = self._segment(0, cfg.x0 - h0, cfg.x0 - cfg.xhat0, zeros, zeros, np.zeros(m),
+                                 cfg.C @ (cfg.x0 - cfg.xhat0))
         self.started = False            # the initial sample at t = 0 has been taken
         self.pending_condition = trg.COND_INIT
         self.next_ns = 0
@@ -82,6 +83,10 @@ class AgentCore:
         self.telemetry: list[list] = []
 
     # ----------------------------------------------------------------- state
+    def _segment(self, t0_ns: int, xt0: np.ndarray, E0: np.ndarray, p_held: np.ndarray,
+                 p_before: np.ndarray, u_c: np.ndarray, eps_k: np.ndarray) -> Segment:
+        return Segment(t0_ns, xt0, E0, p_held, p_before, u_c, eps_k, self.prop.stack(xt0, E0, u_c))
+
     def h(self, i: int, t_ns: int) -> np.ndarray:
         """h_i(t) from the formation expressions."""
         t = t_ns / 1e9
@@ -94,7 +99,7 @@ class AgentCore:
         if t_ns < seg.t0_ns:
             raise WireError(f"agent {self.id}: state at t = {t_ns} ns requested, but its segment "
                             f"starts at {seg.t0_ns} ns (stale virtual time)")
-        return self.prop.propagate(seg.xt0, seg.E0, seg.u_c, t_ns - seg.t0_ns)
+        return self.prop.propagate_stacked(seg.s0, t_ns - seg.t0_ns)
 
     def _observed(self, t_ns: int, seg: Segment | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x, x_hat, z, E) at t: x = x~ + h, x_hat = x - E, z = x_hat - h."""
@@ -149,7 +154,7 @@ class AgentCore:
         """Start a new segment at t with p_i(t_k) = p; return the event record (next filled later)."""
         old = self.seg
         norm_e = trg.norm(old.p_held - p)
-        self.seg = Segment(t_ns, xt, E, p, old.p_held, self.cfg.alpha * (self.cfg.K @ p), eps)
+        self.seg = self._segment(t_ns, xt, E, p, old.p_held, self.cfg.alpha * (self.cfg.K @ p), eps)
         self.started = True
         return [t_ns, condition, trg.norm(p), norm_e, trg.norm(eps), -1, {}]
 

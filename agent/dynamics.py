@@ -12,13 +12,18 @@ Both are linear time-invariant over a segment, so one matrix exponential of the 
 
     M = [[A, B, 0], [0, 0, 0], [0, 0, A - GC]]    (size 2n + m)
 
-gives e^{A dt}, int_0^dt e^{As} ds B and e^{(A-GC) dt} at once (Van Loan). No eigendecomposition
+maps the stacked state s = [x~; u_c; E] over an elapsed time dt: s(t0 + dt) = e^{M dt} s(t0); it
+holds e^{A dt}, int_0^dt e^{As} ds B and e^{(A-GC) dt} at once (Van Loan). No eigendecomposition
 of A - GC is used: it has a defective double eigenvalue and is strongly non-normal, and scipy's
 `expm` (Pade approximant with scaling and squaring) handles it to machine accuracy.
 
-The state at any time in a segment is a function of the segment's start state and the elapsed
-time alone; exponentials are cached by the elapsed time in integer nanoseconds, so the periodic
-checks of the event-triggered baseline cost one matrix product after the first.
+Elapsed times are integer nanoseconds, and e^{M(a+b)} = e^{Ma} e^{Mb} exactly. So the map of any
+dt is the product of the maps of its base-64 digits, dt = sum_k d_k 64^k ns: one `expm` per
+(digit, place) ever needed (at most 63 per place, computed on first use and kept), then 2-4
+products of (2n+m)-square matrices per new dt instead of an `expm`, at the accuracy of one `expm`
+(relative error <= 3e-12 against a 40-digit reference up to dt = 0.3 s, tests/test_dynamics.py).
+Full maps are also cached by dt, so the periodic checks of the event-triggered baseline cost one
+matrix-vector product after the first.
 """
 
 from __future__ import annotations
@@ -29,6 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 
 NS_PER_S = 1_000_000_000
+#: Bits per digit of the elapsed time in ns: 64 maps per place, 5 places cover 1.07 s.
+DIGIT_BITS = 6
+_DIGIT_MASK = (1 << DIGIT_BITS) - 1
 
 
 def _expm(m: np.ndarray) -> np.ndarray:
@@ -64,33 +72,67 @@ class Propagator:
         M[:n, n:n + m] = B
         M[n + m:, n + m:] = A - G @ C
         self._M = M
-        self._cache: OrderedDict[int, SegmentMaps] = OrderedDict()
+        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._cache_size = cache_size
-        eye = np.eye(n)
-        self._identity = SegmentMaps(eye, np.zeros((n, m)), eye)
+        self._digits: list[dict[int, np.ndarray]] = []   # place k: digit d -> e^{M d 64^k ns}
+        self._identity = np.eye(2 * n + m)
 
-    def maps(self, dt_ns: int) -> SegmentMaps:
-        """The segment maps for an elapsed time of ``dt_ns`` nanoseconds (>= 0)."""
+    def _digit(self, place: int, d: int) -> np.ndarray:
+        while len(self._digits) <= place:
+            self._digits.append({})
+        table = self._digits[place]
+        F = table.get(d)
+        if F is None:
+            F = _expm(self._M * ((d << (DIGIT_BITS * place)) / NS_PER_S))
+            table[d] = F
+        return F
+
+    def transition(self, dt_ns: int) -> np.ndarray:
+        """e^{M dt} for an elapsed time of ``dt_ns`` nanoseconds (>= 0): s(t0+dt) = F s(t0)."""
         if dt_ns == 0:
             return self._identity
-        if dt_ns < 0:
-            raise ValueError(f"elapsed time must be >= 0 ns; got {dt_ns}")
         cached = self._cache.get(dt_ns)
         if cached is not None:
             self._cache.move_to_end(dt_ns)
             return cached
-        n, m = self.n, self.m
-        F = _expm(self._M * (dt_ns / NS_PER_S))
-        maps = SegmentMaps(F[:n, :n].copy(), F[:n, n:n + m].copy(), F[n + m:, n + m:].copy())
-        self._cache[dt_ns] = maps
+        if dt_ns < 0:
+            raise ValueError(f"elapsed time must be >= 0 ns; got {dt_ns}")
+        F: np.ndarray | None = None
+        place, rest = 0, dt_ns
+        while rest:
+            d = rest & _DIGIT_MASK
+            if d:
+                D = self._digit(place, d)
+                F = D if F is None else F @ D
+            rest >>= DIGIT_BITS
+            place += 1
+        assert F is not None
+        self._cache[dt_ns] = F
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
-        return maps
+        return F
+
+    def maps(self, dt_ns: int) -> SegmentMaps:
+        """The segment maps (blocks of `transition`) for an elapsed time of ``dt_ns`` ns (>= 0)."""
+        F = self.transition(dt_ns)
+        n, m = self.n, self.m
+        return SegmentMaps(F[:n, :n], F[:n, n:n + m], F[n + m:, n + m:])
+
+    def stack(self, xt0: np.ndarray, E0: np.ndarray, u_c: np.ndarray) -> np.ndarray:
+        """The stacked state [x~; u_c; E] that `transition` maps."""
+        return np.concatenate((xt0, u_c, E0))
+
+    def propagate_stacked(self, s0: np.ndarray, dt_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x~, E) after ``dt_ns`` from the stacked state ``s0`` (see `stack`)."""
+        n = self.n
+        if dt_ns == 0:
+            return s0[:n], s0[n + self.m:]
+        s = self.transition(dt_ns) @ s0
+        return s[:n], s[n + self.m:]
 
     def propagate(self, xt0: np.ndarray, E0: np.ndarray, u_c: np.ndarray,
                   dt_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """(x~, E) after ``dt_ns`` from (xt0, E0) under the constant input part ``u_c``."""
         if dt_ns == 0:
             return xt0, E0
-        mp = self.maps(dt_ns)
-        return mp.phi @ xt0 + mp.gamma @ u_c, mp.psi @ E0
+        return self.propagate_stacked(self.stack(xt0, E0, u_c), dt_ns)

@@ -96,9 +96,32 @@ def test_state_in_segment_matches_tight_ode_reference_with_the_papers_v() -> Non
 
 def test_cache_returns_the_same_maps() -> None:
     prop = Propagator(A, B, C, G, cache_size=2)
-    a = prop.maps(100)
-    assert prop.maps(100) is a
-    prop.maps(200)
-    prop.maps(300)
-    assert prop.maps(100) is not a  # evicted, recomputed
-    np.testing.assert_array_equal(prop.maps(100).phi, a.phi)
+    a = prop.transition(100)
+    assert prop.transition(100) is a
+    prop.transition(200)
+    prop.transition(300)
+    assert prop.transition(100) is not a  # evicted, recomputed
+    np.testing.assert_array_equal(prop.transition(100), a)
+
+
+@pytest.mark.parametrize("dt_ns", [63, 64, 4_095, 262_144, 123_456_789, 2**31 + 5])
+def test_digit_products_equal_one_exponential(dt_ns: int) -> None:
+    """The product of the base-64 digit maps against one scipy expm of the whole dt (an
+    independent path): the semigroup property holds to rounding."""
+    from scipy.linalg import expm
+
+    prop = Propagator(A, B, C, G)
+    direct = expm(prop._M * (dt_ns / 1e9))
+    rel = np.linalg.norm(prop.transition(dt_ns) - direct) / np.linalg.norm(direct)
+    assert rel <= 1e-11, (dt_ns, rel)
+
+
+def test_stacked_propagation_equals_the_three_maps() -> None:
+    prop = Propagator(A, B, C, G)
+    xt0, E0, u = np.array([1.0, -2, 3]), np.array([0.5, 0.1, -0.3]), np.array([0.2, 0.0, -1.0])
+    mp = prop.maps(987_654)
+    xt, E = prop.propagate(xt0, E0, u, 987_654)
+    np.testing.assert_allclose(xt, mp.phi @ xt0 + mp.gamma @ u, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(E, mp.psi @ E0, rtol=1e-14, atol=1e-14)
+    with pytest.raises(ValueError, match=">= 0 ns"):
+        prop.transition(-1)
