@@ -64,6 +64,7 @@ class AgentCore:
         self.prop = Propagator(cfg.A, cfg.B, cfg.C, cfg.G, cache_size=16384)
         self.prop.transition(1)  # imports scipy's expm now, not inside the first neighbour query
         self.h_exprs = tuple(parse(s) for s in cfg.formation)
+        self._h_of: dict[int, tuple] = {}    # agent -> its h components as functions of t
         self.neighbour_ids = tuple(j for j, _ in cfg.neighbours)
         self.weights = dict(cfg.neighbours)
         n, m = cfg.n, cfg.B.shape[1]
@@ -89,9 +90,11 @@ class AgentCore:
 
     def h(self, i: int, t_ns: int) -> np.ndarray:
         """h_i(t) from the formation expressions."""
+        fns = self._h_of.get(i)
+        if fns is None:
+            fns = self._h_of[i] = tuple(e.bind(i, self.cfg.n_agents) for e in self.h_exprs)
         t = t_ns / 1e9
-        N = self.cfg.n_agents
-        return np.array([e.evaluate(t, i, N) for e in self.h_exprs])
+        return np.array([f(t) for f in fns])
 
     def state_at(self, t_ns: int, seg: Segment | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(x~, E) at ``t_ns`` in segment ``seg`` (default: the current one)."""

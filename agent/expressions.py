@@ -245,6 +245,30 @@ def _compile(tree: Tree) -> Callable[[float, float, float], float]:
     raise AssertionError(f"unknown tree node {tag!r}")  # pragma: no cover
 
 
+def _fold(tree: Tree, i: float, N: float) -> Tree:
+    """``tree`` with every subtree that does not use t replaced by its value for (i, N); a subtree
+    whose value raises or is not finite is kept, so that it fails where `Expr.evaluate` fails."""
+    tag = tree[0]
+    if tag == "num":
+        return tree
+    names: set[str] = set()
+    _names(tree, names)
+    if "t" not in names:
+        try:
+            value = _compile(tree)(0.0, i, N)
+        except (OverflowError, ValueError, ZeroDivisionError):
+            value = math.nan
+        if math.isfinite(value):
+            return ("num", value)
+    if tag in ("neg", "pos"):
+        return (tag, _fold(tree[1], i, N))
+    if tag == "bin":
+        return ("bin", tree[1], _fold(tree[2], i, N), _fold(tree[3], i, N))
+    if tag == "call":
+        return ("call", tree[1], tuple(_fold(a, i, N) for a in tree[2]))
+    return tree
+
+
 def _unparse(tree: Tree) -> str:
     tag = tree[0]
     if tag == "num":
@@ -302,6 +326,29 @@ class Expr:
         return value
 
     __call__ = evaluate
+
+    def bind(self, i: int, N: int) -> Callable[[float], float]:
+        """This expression for agent ``i`` of ``N`` as a function of t alone, with its t-free
+        parts folded to numbers once: the very floats `evaluate` computes, at half the calls for
+        a formation like ``5*cos(t + (i-1)*pi/4)``. Errors as in `evaluate`."""
+        fi, fN = float(i), float(N)
+        fn = _compile(_fold(self.tree, fi, fN))
+        text = self.text
+
+        def at(t: float) -> float:
+            try:
+                value = fn(t, fi, fN)
+            except (OverflowError, ValueError, ZeroDivisionError) as exc:
+                raise ExpressionError(
+                    f"expression {text!r} cannot be evaluated at t={t!r}, i={i!r}, N={N!r}: {exc}"
+                ) from None
+            if not math.isfinite(value):
+                raise ExpressionError(
+                    f"expression {text!r} is not finite at t={t!r}, i={i!r}, N={N!r}: {value!r}"
+                )
+            return value
+
+        return at
 
     @property
     def canonical(self) -> str:

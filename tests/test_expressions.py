@@ -37,6 +37,8 @@ def test_evaluation_matches_math(text, reference):
     assert expr.text == text
     for t, i, N in POINTS:
         assert expr.evaluate(t, i, N) == pytest.approx(reference(t, i, N), rel=1e-12, abs=1e-12)
+        # bound to (i, N), t-free parts folded: the very same float, not just a close one
+        assert expr.bind(i, N)(t) == expr.evaluate(t, i, N)
 
 
 def test_sign_at_zero_and_names():
@@ -141,6 +143,9 @@ def test_evaluation_errors_name_expression_and_point(text, t):
         expr.evaluate(t, 2, 8)
     message = str(info.value)
     assert repr(text) in message and f"t={t!r}" in message and "i=2" in message
+    with pytest.raises(ExpressionError) as info:  # the folded form fails where evaluate fails
+        expr.bind(2, 8)(t)
+    assert str(info.value) == message
 
 
 def test_vector():
