@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -28,8 +28,11 @@ from .rules import CheckContext, EventContext, get_rule
 class Net(Protocol):
     """The agent's view of its neighbours."""
 
-    def query(self, payloads: dict[int, bytes]) -> dict[int, bytes]:
-        """Send one query to each target j and return every reply, keyed by j."""
+    def query(self, payloads: dict[int, bytes],
+              meanwhile: Callable[[], None] | None = None) -> dict[int, bytes]:
+        """Send one query to each target j and return every reply, keyed by j. ``meanwhile``
+        runs once the queries are on their way, before the replies are awaited: the agent's own
+        work overlaps the neighbours' (it must not touch what a neighbour's query reads)."""
 
     def publish(self, payload: bytes) -> None:
         """Publish to all neighbours (monitored rules)."""
@@ -174,9 +177,10 @@ class AgentCore:
             raise WireError(f"agent {self.id}: reply from agent {j} has vectors of the wrong size")
         return r
 
-    def _query(self, t_ns: int, targets: tuple[int, ...], phase: int, net: Net) -> dict[int, wire.StateReply]:
+    def _query(self, t_ns: int, targets: tuple[int, ...], phase: int, net: Net,
+               meanwhile: Callable[[], None] | None = None) -> dict[int, wire.StateReply]:
         payloads = {j: wire.StateQuery(self.run, t_ns, self.id, j, phase).encode() for j in targets}
-        raw = net.query(payloads)
+        raw = net.query(payloads, meanwhile)
         out = {}
         for j in targets:
             if j not in raw:
@@ -193,9 +197,14 @@ class AgentCore:
             raise AgentError(f"agent {self.id}: grant for a {self.mode} rule")
         if t_ns != self.next_ns:
             raise AgentError(f"agent {self.id}: granted t = {t_ns} ns, but its next instant is {self.next_ns} ns")
-        self._telemetry_until(t_ns)
-        xt, E, _, z_i = self._own(t_ns)
-        replies = self._query(t_ns, self.neighbour_ids, wire.PHASE_SAMPLE, net)
+        own: list = []
+
+        def meanwhile() -> None:  # own state only: the segment neighbours read stays as it is
+            self._telemetry_until(t_ns)
+            own.append(self._own(t_ns))
+
+        replies = self._query(t_ns, self.neighbour_ids, wire.PHASE_SAMPLE, net, meanwhile)
+        xt, E, _, z_i = own[0]
         p = trg.combined_measurement(
             z_i, ((self.weights[j], self._z_of(j, t_ns, replies[j].x_hat)) for j in self.neighbour_ids))
         eps = self.cfg.C @ E

@@ -15,10 +15,12 @@ import queue
 import signal
 import sys
 import threading
+from typing import Callable
 
 from . import keys, wire
 from .errors import AgentError, WireError
 from .runtime import Runtime
+from . import trace
 
 #: How often an idle agent checks that its router is still there (wall clock, never the model).
 ROUTER_CHECK_S = 0.5
@@ -41,31 +43,30 @@ class ZenohNet:
         self._cond = threading.Condition()
         self._publisher = None
         self._subscribers: list = []
+        self._queriers: dict[int, object] = {}
         self._zenoh = zenoh
 
     # -- neighbour queries
-    def query(self, payloads: dict[int, bytes]) -> dict[int, bytes]:
-        pending = {j: self.session.get(keys.key(self.run, j, "state"), payload=p, timeout=self.timeout)
-                   for j, p in payloads.items()}
+    def query(self, payloads: dict[int, bytes],
+              meanwhile: Callable[[], None] | None = None) -> dict[int, bytes]:
+        trace.mark("q0", self.id)
+        pending = {j: self._querier(j).get(payload=p) for j, p in payloads.items()}
+        if meanwhile is not None:
+            meanwhile()
         out: dict[int, bytes] = {}
         for j, handler in pending.items():
             refusal = None
+            answers: list[bytes] = []
             for reply in handler:
                 if reply.ok is None:
                     refusal = reply.err.payload.to_bytes().decode(errors="replace")
-                    continue
-                data = reply.ok.payload.to_bytes()
-                try:  # a foreign queryable on the same key may answer too: keep the valid reply
-                    r = wire.decode(data, wire.StateReply, run=self.run)
-                    if r.sender != j or r.t_ns != wire.decode(payloads[j]).t_ns:  # type: ignore[attr-defined]
-                        raise WireError(f"reply from agent {r.sender} at {r.t_ns} ns")
-                except WireError as exc:
-                    print(f"agent {self.id}: dropped a reply on agent {j}'s key: {exc}", file=sys.stderr)
-                    continue
-                if j in out and out[j] != data:
-                    raise AgentError(f"agent {self.id}: two different valid replies from neighbour {j} "
-                                     f"(a foreign session answers on its key)")
-                out[j] = data
+                else:
+                    answers.append(reply.ok.payload.to_bytes())
+            trace.mark("qr", self.id, j)
+            if len(answers) == 1:  # the usual case: the agent core validates it
+                out[j] = answers[0]
+            elif answers:  # a foreign queryable on the same key answers too: keep the valid reply
+                self._pick(j, payloads[j], answers, out)
             if j not in out:
                 if refusal is not None:
                     raise AgentError(f"agent {self.id}: neighbour {j} refused the query: {refusal}")
@@ -73,7 +74,33 @@ class ZenohNet:
                                  f"within {self.timeout:.3g} s (dead or hung?)")
         return out
 
+    def _querier(self, j: int):
+        """The declared querier of neighbour j's state, made at the first query (a `session.get`
+        declares and drops one per call). No consolidation: a reply is handed over as it comes."""
+        q = self._queriers.get(j)
+        if q is None:
+            q = self._queriers[j] = self.session.declare_querier(
+                keys.key(self.run, j, "state"), timeout=self.timeout,
+                consolidation=self._zenoh.ConsolidationMode.NONE)
+        return q
+
+    def _pick(self, j: int, query: bytes, answers: list[bytes], out: dict[int, bytes]) -> None:
+        t_ns = wire.decode(query).t_ns  # type: ignore[attr-defined]
+        for data in answers:
+            try:
+                r = wire.decode(data, wire.StateReply, run=self.run)
+                if r.sender != j or r.t_ns != t_ns:
+                    raise WireError(f"reply from agent {r.sender} at {r.t_ns} ns")
+            except WireError as exc:
+                print(f"agent {self.id}: dropped a reply on agent {j}'s key: {exc}", file=sys.stderr)
+                continue
+            if j in out and out[j] != data:
+                raise AgentError(f"agent {self.id}: two different valid replies from neighbour {j} "
+                                 f"(a foreign session answers on its key)")
+            out[j] = data
+
     def on_state_query(self, query) -> None:
+        trace.mark("s0", self.id)
         with query:
             rt = self.runtime
             try:
@@ -81,6 +108,7 @@ class ZenohNet:
                     raise AgentError(f"agent {self.id} is not initialised yet")
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 query.reply(query.key_expr, rt.core.serve(payload))
+                trace.mark("s1", self.id)
             except AgentError as exc:
                 print(f"agent {self.id}: rejected a state query: {exc}", file=sys.stderr)
                 query.reply_err(str(exc).encode())
@@ -136,6 +164,8 @@ class ZenohNet:
             return {j: self._inbox.pop((t_ns, j)) for j in senders}
 
     def close(self) -> None:
+        for q in self._queriers.values():
+            q.undeclare()  # type: ignore[attr-defined]
         for s in self._subscribers:
             s.undeclare()
         if self._publisher is not None:
@@ -182,6 +212,10 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
         if sample.kind == zenoh.SampleKind.DELETE:
             commands.put(None)  # the orchestrator is gone: leave
 
+    def on_command(query) -> None:
+        trace.mark("c0", agent_id)
+        commands.put(query)
+
     def on_term(signum, frame) -> None:
         raise SystemExit(128 + signum)
 
@@ -194,7 +228,7 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
         # A callback hands each command to this thread: a blocking zenoh `recv()` here would keep
         # the neighbours' state queries (served on Zenoh's threads) waiting.
         declared.append(session.declare_queryable(
-            keys.key(run, agent_id, "ctl"), zenoh.handlers.Callback(commands.put, indirect=False)))
+            keys.key(run, agent_id, "ctl"), zenoh.handlers.Callback(on_command, indirect=False)))
         declared.append(session.liveliness().declare_subscriber(
             keys.orchestrator_alive(run), on_orchestrator))
         declared.append(session.liveliness().declare_token(keys.alive(run, agent_id)))
@@ -209,15 +243,19 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
             if query is None:
                 print(f"agent {agent_id}: the orchestrator of run {run} is gone; exiting", file=sys.stderr)
                 return 1
+            trace.mark("c1", agent_id)
             with query:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 had_core = rt.core is not None
                 reply = rt.handle(payload)
                 if not had_core and rt.core is not None and rt.core.mode == "monitored":
                     net.subscribe(rt.core.neighbour_ids)
+                trace.mark("c2", agent_id)
                 query.reply(query.key_expr, reply)
+                trace.mark("c3", agent_id)
         return 0
     finally:
+        trace.flush()
         net.close()
         for d in reversed(declared):
             try:

@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from agent import wire
+from agent import trace, wire
 from agent.config import AgentConfig
 from agent.rules import get_rule
 from agent.triggering import COND_INIT
@@ -275,6 +275,7 @@ def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
                            f"everything recorded up to then]", agent=agent) from None
         raise
     finally:
+        trace.flush()  # the orchestrator's marks, when FORMATION_COSIM_TRACE is set
         if bar is not None:
             bar.close()
         try:

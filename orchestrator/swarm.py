@@ -22,13 +22,14 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Any, Protocol
+from typing import Any, Callable, Protocol
 
 from agent import keys, wire
 from agent.config import AgentConfig
 from agent.core import AgentCore
 from agent.errors import AgentError
 from agent.runtime import Runtime
+from agent import trace
 
 from .errors import RunError
 
@@ -68,7 +69,10 @@ class _InProcessNet:
         self.swarm = swarm
         self.id = agent_id
 
-    def query(self, payloads: dict[int, bytes]) -> dict[int, bytes]:
+    def query(self, payloads: dict[int, bytes],
+              meanwhile: Callable[[], None] | None = None) -> dict[int, bytes]:
+        if meanwhile is not None:
+            meanwhile()
         out = {}
         for j, p in payloads.items():
             core = self.swarm.runtimes[j].core
@@ -277,6 +281,7 @@ class ZenohSwarm:
         self._alive_cond = threading.Condition()
         self._events: queue.SimpleQueue | None = None
         self._declared: list = []
+        self._queriers: dict[int, Any] = {}
 
     # -- session
     def _open(self) -> None:
@@ -408,19 +413,32 @@ class ZenohSwarm:
             if self._lost:
                 raise self._lost_error(self._lost[0], what)
             self._events = events
+        trace.mark("o0", len(commands))
         try:
             for i, p in commands.items():
-                self.session.get(
-                    keys.key(self.run, i, "ctl"),
-                    zenoh.handlers.Callback(
-                        lambda r, i=i: events.put(("reply", i, r.ok.payload.to_bytes() if r.ok is not None else None)),
-                        drop=lambda i=i: events.put(("done", i, None)),
-                        indirect=False),  # runs on Zenoh's thread: it only queues the bytes
-                    payload=p, timeout=timeout)
+                handler = zenoh.handlers.Callback(  # runs on Zenoh's thread: it only queues the bytes
+                    _on_reply(events, i), drop=lambda i=i: events.put(("done", i, None)), indirect=False)
+                if timeout == self.timeout:
+                    self._querier(i).get(handler, payload=p)
+                else:  # Init: its own timeout
+                    self.session.get(keys.key(self.run, i, "ctl"), handler, payload=p, timeout=timeout,
+                                     consolidation=zenoh.ConsolidationMode.NONE)
             return self._wait(commands, events, what, timeout)
         finally:
             with self._alive_cond:
                 self._events = None
+
+    def _querier(self, i: int):
+        """The declared querier of agent i's command key (a `session.get` declares one per call)."""
+        import zenoh
+
+        q = self._queriers.get(i)
+        if q is None:
+            assert self.session is not None
+            q = self._queriers[i] = self.session.declare_querier(
+                keys.key(self.run, i, "ctl"), timeout=self.timeout,
+                consolidation=zenoh.ConsolidationMode.NONE)
+        return q
 
     def _wait(self, commands: dict[int, bytes], events: queue.SimpleQueue, what: str,
               timeout: float) -> dict[int, wire.Report]:
@@ -428,7 +446,9 @@ class ZenohSwarm:
         problems: dict[int, str] = {}
         done: set[int] = set()
         deadline = time.monotonic() + timeout + 1.0
-        while len(done) < len(commands):
+        # Done when every agent has answered with a valid report (its query's end, which follows,
+        # is not waited for: another valid answer would be ignored anyway), or every query ended.
+        while len(reports) < len(commands) and len(done) < len(commands):
             try:
                 kind, i, data = events.get(timeout=self.POLL_S)
             except queue.Empty:
@@ -438,6 +458,7 @@ class ZenohSwarm:
                     raise RunError(f"agent {late[0]} did not answer {what} within {timeout} s "
                                    f"(hung?)", agent=late[0])
                 continue
+            trace.mark("om", kind, i)
             if kind == "lost":
                 raise self._lost_error(i, what)
             if kind == "done":
@@ -492,15 +513,23 @@ class ZenohSwarm:
         if self._launcher is not None:
             self._launcher.close()
             self._launcher = None
-        for d in reversed(self._declared):
+        for d in [*self._queriers.values(), *reversed(self._declared)]:
             try:
                 d.undeclare()
             except Exception:
                 pass
         self._declared.clear()
+        self._queriers.clear()
         if self.session is not None:
             self.session.close()
             self.session = None
+
+
+def _on_reply(events: queue.SimpleQueue, i: int) -> Callable[[Any], None]:
+    def on_reply(r: Any) -> None:
+        trace.mark("ocb", i)
+        events.put(("reply", i, r.ok.payload.to_bytes() if r.ok is not None else None))
+    return on_reply
 
 
 def _zenoh_reason(exc: BaseException | None) -> str:

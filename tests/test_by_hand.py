@@ -40,7 +40,15 @@ def test_agents_started_by_hand_give_the_in_process_events(tmp_path) -> None:
                 cwd=ROOT))
         t.join(120)
     finally:
-        codes = [a.wait(20) for a in agents]
+        codes = []
+        for a in agents:  # an agent still there is killed, and the orchestrator's error shown
+            try:
+                codes.append(a.wait(20))
+            except subprocess.TimeoutExpired:
+                a.kill()
+                a.wait()
+                codes.append(None)
+    assert not t.is_alive(), "the orchestrator did not finish within 120 s"
     assert "err" not in out, out.get("err")
     res = out["res"]
     assert codes == [0] * sc.n_agents          # each agent left on the orchestrator's Stop
