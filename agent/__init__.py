@@ -7,3 +7,8 @@ import os as _os
 # Effective only when this package is imported before numpy; the agent processes always are.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     _os.environ.setdefault(_var, "1")
+
+# One Zenoh receive thread per process instead of two: an event wakes 4-5 processes in turn, and
+# the second thread only added context switches (-10% CPU and wall per ST event over Zenoh on 2
+# cores, `python -m orchestrator bench`). Read when Zenoh starts its runtime; set it to override.
+_os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 1))")

@@ -1,9 +1,5 @@
 """Orchestrator: scenarios, design, virtual clock, launching, recording, log tools and CLI."""
 
-import os as _os
-
-# One BLAS thread: the matrices here are at most (2n+m)^2 = 9x9, and a BLAS thread pool per
-# process made scipy's expm 100x slower (4 ms instead of 40 us) on a loaded 2-core machine.
-# Effective only when this package is imported before numpy; the agent processes always are.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    _os.environ.setdefault(_var, "1")
+# The per-process thread settings (BLAS, Zenoh runtime) live in `agent`; importing it first sets
+# them before numpy or zenoh is loaded here, and the agent processes inherit them.
+import agent as _agent  # noqa: F401
