@@ -39,6 +39,9 @@ DIGIT_BITS = 6
 _DIGIT_MASK = (1 << DIGIT_BITS) - 1
 
 
+_DIGIT_TABLES: dict[tuple, list[dict[int, np.ndarray]]] = {}
+
+
 def _expm(m: np.ndarray) -> np.ndarray:
     # Imported on first use: scipy.linalg costs ~0.2 s to import, and an agent process should be
     # ready to answer its first command before it needs it.
@@ -74,7 +77,9 @@ class Propagator:
         self._M = M
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._cache_size = cache_size
-        self._digits: list[dict[int, np.ndarray]] = []   # place k: digit d -> e^{M d 64^k ns}
+        # place k: digit d -> e^{M d 64^k ns}; shared by every propagator of the same M in this
+        # process (the agents of an in-process run), as the maps depend on M alone
+        self._digits = _DIGIT_TABLES.setdefault((M.shape, M.tobytes()), [])
         self._identity = np.eye(2 * n + m)
 
     def _digit(self, place: int, d: int) -> np.ndarray:

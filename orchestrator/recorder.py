@@ -84,8 +84,11 @@ SCHEMAS: dict[str, dict] = {
 PROFILE = "formation-cosim"
 
 
+_ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode  # built once, not per record
+
+
 def _dumps(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    return _ENCODE(obj).encode()
 
 
 class Recorder:
