@@ -20,6 +20,11 @@ Sections (each figure repeated ``repeat`` times, reported as median and spread m
 - ``scale``: ST wall time against N (ring families, a short horizon), and against the number
   of events (the paper scenario at the horizon and a tenth of it: (time ratio) / (event ratio)
   is 1 when the cost is linear in events).
+- ``event_steps``: one traced ST run over Zenoh (`agent.trace`, `orchestrator.timeline`): the
+  median wall time of each step of an event, from the grant leaving the orchestrator to the next
+  grant, split into transport (Zenoh between processes) and Python (in our processes). With
+  ``paper_st.zenoh.cpu_floor_us`` (all processes' CPU per event over the CPUs: no schedule runs
+  an event faster) it says what bounds the cost per event.
 - ``targets``: the figures of issue 6 against their targets.
 
 Events are samples: every agent's sample at t = 0 and every triggering event after it (each is
@@ -162,9 +167,13 @@ def _probe_main(endpoint: str, keys_csv: str, samples: int, warmup: int, nbytes:
             return time.perf_counter_ns() - t0
 
         for name, target in (("client_rtt_ns", keys[:1]), ("fanout_ns", keys)):
+            if name == "fanout_ns":  # the bench reads every process's CPU time around this phase
+                print("fanout", flush=True)
+                sys.stdin.readline()
             for _ in range(warmup):
                 one(target)
             out[name] = [one(target) for _ in range(samples)]
+        print("fanout-done", flush=True)
     print(json.dumps(out), flush=True)
     return 0
 
@@ -280,14 +289,33 @@ def zenoh_latency(samples: int, warmup: int, nbytes: int = PAYLOAD_BYTES,
                 raise BenchError(f"no reply from the echo process on {keys[0]}")
             return time.perf_counter_ns() - t0
 
+        def cpu_all() -> float | None:  # this process (the router) and every helper
+            helpers = [_cpu_s(p.pid) for p in procs]
+            return None if None in helpers else time.process_time() + sum(helpers)  # type: ignore[arg-type]
+
         series: dict[str, list[int]] = {}
+        cpu: dict[str, float | None] = {}
         for name, fn in (("grant", grant_fifo), ("grant_callback", grant_callback)):
             for _ in range(warmup):
                 fn()
+            c0 = cpu_all()
             series[name] = [fn() for _ in range(samples)]
+            c1 = cpu_all()
+            cpu[name] = None if c0 is None or c1 is None else 1e6 * (c1 - c0) / samples
 
         probe = _helper(["--probe", endpoint, ",".join(keys), str(samples), str(warmup), str(nbytes)], env)
         procs.append(probe)
+        for expected in ("fanout", "fanout-done"):
+            line = _read_line(probe, timeout)
+            if line.strip() != expected:
+                raise BenchError(f"the probe process printed {line!r}; expected {expected!r}")
+            if expected == "fanout":
+                c0 = cpu_all()
+                assert probe.stdin is not None
+                probe.stdin.write("go\n")
+                probe.stdin.flush()
+        c1 = cpu_all()
+        cpu["fanout3"] = None if c0 is None or c1 is None else 1e6 * (c1 - c0) / (samples + warmup)
         line = _read_line(probe, timeout)
         try:
             data = json.loads(line)
@@ -297,7 +325,11 @@ def zenoh_latency(samples: int, warmup: int, nbytes: int = PAYLOAD_BYTES,
         return {"grant_rtt_us": g, "grant_rtt_callback_us": _summary_us(series["grant_callback"]),
                 "client_rtt_us": c, "fanout3_us": f,
                 "reference_us": g["median"] + f["median"],
-                "reference_client_us": c["median"] + f["median"]}
+                "reference_client_us": c["median"] + f["median"],
+                # CPU time of all processes (router included) per grant and per fan-out
+                "cpu_us": {"grant": cpu["grant"], "fanout3": cpu["fanout3"],
+                           "reference": None if cpu["grant"] is None or cpu["fanout3"] is None
+                           else cpu["grant"] + cpu["fanout3"]}}
     finally:
         _stop(procs)
         for d in reversed(declared):
@@ -356,17 +388,26 @@ def _with_horizon(sc, horizon: float):
 # --------------------------------------------------------------------------- measured runs
 def timed_run(sc, dz, rule: str, transport: str, out_dir: str | Path) -> dict:
     """One simulation run, with its loop time (agents ready .. Finish answered) apart from the
-    total wall time (which includes start-up and shut-down)."""
+    total wall time (which includes start-up and shut-down), and the CPU time every process of
+    the run spent in the loop (None where /proc is not there)."""
     from . import simulation
 
-    marks: dict[str, float] = {}
+    marks: dict[str, Any] = {}
+
+    def cpu_now(swarm) -> dict[str, float | None]:
+        agents = [_cpu_s(p.pid) for p in getattr(swarm, "procs", {}).values()]
+        return {"orchestrator": time.process_time(),
+                "agents": sum(agents) if agents and None not in agents else (0.0 if not agents else None)}
 
     def on_swarm(swarm) -> None:
         marks["ready"] = time.perf_counter()
+        marks["cpu0"] = cpu_now(swarm)
         close = swarm.close
 
         def timed_close() -> None:
-            marks.setdefault("end", time.perf_counter())
+            if "end" not in marks:
+                marks["end"] = time.perf_counter()
+                marks["cpu1"] = cpu_now(swarm)
             close()
 
         swarm.close = timed_close  # type: ignore[method-assign]
@@ -377,8 +418,47 @@ def timed_run(sc, dz, rule: str, transport: str, out_dir: str | Path) -> dict:
     path.unlink(missing_ok=True)
     loop = marks["end"] - marks["ready"]
     events = res.total_triggers + sc.n_agents
+    cpu: dict[str, float | None] = {}
+    for part in ("orchestrator", "agents"):
+        a, b = marks["cpu0"][part], marks["cpu1"][part]
+        cpu[part] = None if a is None or b is None else 1e6 * (b - a) / events
+    cpu["total"] = None if None in cpu.values() else sum(cpu.values())  # type: ignore[arg-type]
     return {"wall_s": res.wall_time_s, "loop_s": loop, "events": events,
-            "triggers": res.total_triggers, "messages": res.total_messages}
+            "triggers": res.total_triggers, "messages": res.total_messages, "cpu_us_per_event": cpu}
+
+
+def _cpu_s(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) of a process so far, from /proc; None if unknown."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def traced_run(sc, dz, out_dir: str | Path) -> dict:
+    """One ST run over Zenoh with `agent.trace` marks in every process, cut into the steps of an
+    event by `orchestrator.timeline.breakdown`."""
+    from agent import trace
+
+    from . import timeline
+
+    tdir = Path(tempfile.mkdtemp(prefix="trace-", dir=out_dir))
+    old = os.environ.get(trace.ENV)
+    os.environ[trace.ENV] = str(tdir)  # the agents inherit it through the launcher
+    trace.configure(str(tdir))
+    try:
+        run = timed_run(sc, dz, "st", "zenoh", out_dir)
+    finally:
+        trace.configure(old)
+        if old is None:
+            os.environ.pop(trace.ENV, None)
+        else:
+            os.environ[trace.ENV] = old
+    out = timeline.breakdown(tdir)
+    out["us_per_event"] = 1e6 * run["loop_s"] / run["events"]
+    return out
 
 
 def _rates(runs: list[dict]) -> dict:
@@ -391,6 +471,9 @@ def _rates(runs: list[dict]) -> dict:
         "events_per_s": stat([r["events"] / r["loop_s"] for r in runs]),
         "messages_per_s": stat([r["messages"] / r["loop_s"] for r in runs]),
         "us_per_event": stat([1e6 * r["loop_s"] / r["events"] for r in runs]),
+        "cpu_us_per_event": {part: stat([r["cpu_us_per_event"][part] for r in runs])
+                             if all(r["cpu_us_per_event"][part] is not None for r in runs) else None
+                             for part in ("orchestrator", "agents", "total")},
     }
 
 
@@ -466,6 +549,8 @@ def run_bench(cfg: dict, progress: Callable[[str], None] | None = _progress) -> 
         z[name] = {q: stat([m[name][q] for m in lat]) for q in ("median", "p10", "p90")}
     z["reference_us"] = stat([m["reference_us"] for m in lat])
     z["reference_client_us"] = stat([m["reference_client_us"] for m in lat])
+    z["cpu_us"] = {k: stat([m["cpu_us"][k] for m in lat]) if all(m["cpu_us"][k] is not None for m in lat)
+                   else None for k in ("grant", "fanout3", "reference")}
     out["zenoh"] = z
     ref = z["reference_us"]["median"]
     ref_client = z["reference_client_us"]["median"]
@@ -491,6 +576,12 @@ def run_bench(cfg: dict, progress: Callable[[str], None] | None = _progress) -> 
             per_event[transport] = [r["loop_s"] / r["events"] for r in full_runs]
             if transport == "zenoh":
                 fig["ratio_to_reference"] = stat([1e6 * r["loop_s"] / r["events"] / ref for r in full_runs])
+                # no schedule runs an event in less wall time than its CPU time over the cores
+                ncpu = os.cpu_count() or 1
+                if fig["cpu_us_per_event"]["total"] is not None:
+                    fig["cpu_floor_us"] = stat([r["cpu_us_per_event"]["total"] / ncpu for r in full_runs])
+                    fig["cpu_floor_ratio_to_reference"] = stat(
+                        [r["cpu_us_per_event"]["total"] / ncpu / ref for r in full_runs])
                 fig["ratio_to_reference_client"] = stat(
                     [1e6 * r["loop_s"] / r["events"] / ref_client for r in full_runs])
             pst[transport] = fig
@@ -511,6 +602,21 @@ def run_bench(cfg: dict, progress: Callable[[str], None] | None = _progress) -> 
         pst["transport_us_per_event"] = stat([1e6 * (a - b) for a, b in pairs])
         pst["transport_ratio_to_reference"] = stat([1e6 * (a - b) / ref for a, b in pairs])
         out["paper_st"] = pst
+
+        # (f) where the time of an ST event goes over Zenoh: the traced chain of one instant
+        traces = []
+        for k in range(K):
+            say(f"[f] paper ST over Zenoh, traced, horizon {H:g} s ({k + 1}/{K})")
+            traces.append(traced_run(paper, dz_paper, tmp))
+        out["event_steps"] = {
+            "scenario": "paper", "horizon_s": H, "instants": traces[0]["instants"],
+            "steps": [{"step": st["step"], "kind": st["kind"],
+                       "median_us": stat([t["steps"][k]["median_us"] for t in traces])}
+                      for k, st in enumerate(traces[0]["steps"])],
+            **{key: stat([t[key] for t in traces])
+               for key in ("transport_us", "python_us", "serve_us", "total_median_us", "us_per_event")},
+            "reference_us": ref,
+        }
 
         # (c) start-up and memory
         cache: dict = {}
@@ -646,6 +752,10 @@ def format_report(res: dict) -> str:
                                ("fan-out to 3 neighbours (client, 3 gets at once)", "fanout3_us"))]
     rows.append(["reference = grant round trip + fan-out", _fmt(z["reference_us"]), "", ""])
     rows.append(["  with the client round trip instead", _fmt(z["reference_client_us"]), "", ""])
+    if z["cpu_us"]["reference"] is not None:
+        rows.append(["CPU time of all processes per grant round trip", _fmt(z["cpu_us"]["grant"]), "", ""])
+        rows.append(["  per fan-out; reference (grant + fan-out)",
+                     f"{_fmt(z['cpu_us']['fanout3'])}; {_fmt(z['cpu_us']['reference'])}", "", ""])
     parts.append(f"(a) raw Zenoh, {z['samples']} samples of {z['payload_bytes']} B each, us\n"
                  + _table(["", "median", "p10", "p90"], rows))
 
@@ -665,6 +775,26 @@ def format_report(res: dict) -> str:
                  + f"\nZenoh cost per event / in-process: {_fmt(p['zenoh_over_inprocess'])}"
                  + f"\nZenoh minus in-process per event (what the transport adds): "
                    f"{_fmt(p['transport_us_per_event'])} us = {_fmt(p['transport_ratio_to_reference'])} x reference")
+    c = p["zenoh"]["cpu_us_per_event"]
+    if c["total"] is not None and "cpu_floor_us" in p["zenoh"]:
+        parts[-1] += (f"\nCPU per event over Zenoh, us: orchestrator and its router {_fmt(c['orchestrator'])}, "
+                      f"agents {_fmt(c['agents'])}, total {_fmt(c['total'])}; on {m['cpus']} CPUs no event "
+                      f"can take less than {_fmt(p['zenoh']['cpu_floor_us'])} us = "
+                      f"{_fmt(p['zenoh']['cpu_floor_ratio_to_reference'])} x reference (CPU of the reference: "
+                      f"{_fmt(res['zenoh']['cpu_us']['reference'])} us)")
+    ci = p["inprocess"]["cpu_us_per_event"]
+    if ci["total"] is not None:
+        parts[-1] += f"\nCPU per event in-process, us: {_fmt(ci['total'])}"
+
+    f = res.get("event_steps")
+    if f:
+        rows = [[st["step"], st["kind"], _fmt(st["median_us"])] for st in f["steps"]]
+        parts.append(f"(f) one ST event over Zenoh, step by step (paper, horizon {f['horizon_s']:g} s, "
+                     f"{f['instants']} one-agent instants traced; medians in us)\n"
+                     + _table(["step", "kind", "us"], rows)
+                     + f"\ntransport steps {_fmt(f['transport_us'])} us (reference {f['reference_us']:.0f}), "
+                       f"python steps {_fmt(f['python_us'])} us, one neighbour's serve {_fmt(f['serve_us'])} us; "
+                       f"chain median {_fmt(f['total_median_us'])} us, this run {_fmt(f['us_per_event'])} us/event")
 
     rows = [[str(r["n"]), r["launcher"], _fmt(r["ready_s"]), _fmt(r["ready_ms_per_agent"]),
              _fmt(r["pss_mib_per_agent"]), _fmt(r["rss_mib_per_agent"])] for r in res["startup"]]

@@ -42,8 +42,8 @@ def result():
 
 def test_quick_reports_every_section(result):
     res, err = result
-    assert set(res) >= {"machine", "settings", "zenoh", "paper_st", "startup", "et", "scale",
-                        "targets", "elapsed_s"}
+    assert set(res) >= {"machine", "settings", "zenoh", "paper_st", "event_steps", "startup", "et",
+                        "scale", "targets", "elapsed_s"}
     assert res["settings"]["quick"] is True and res["settings"]["repeat"] == 1
     assert "[a]" in err and "[e]" in err  # progress on stderr, not stdout
 
@@ -58,6 +58,10 @@ def test_zenoh_latencies(result):
         assert z[key]["median"]["median"] > 0
     _check_stat(z["reference_us"], "zenoh.reference_us")
     _check_stat(z["reference_client_us"], "zenoh.reference_client_us")
+    for k in ("grant", "fanout3", "reference"):  # CPU time of all processes (Linux: /proc)
+        _check_stat(z["cpu_us"][k], f"zenoh.cpu_us.{k}")
+    assert z["cpu_us"]["reference"]["median"] == pytest.approx(
+        z["cpu_us"]["grant"]["median"] + z["cpu_us"]["fanout3"]["median"])
 
 
 def test_paper_st(result):
@@ -75,6 +79,29 @@ def test_paper_st(result):
         _check_stat(p["zenoh"][k], f"paper_st.zenoh.{k}")
     for k in ("zenoh_over_inprocess", "transport_us_per_event", "transport_ratio_to_reference"):
         _check_stat(p[k], f"paper_st.{k}")
+    for tr in ("zenoh", "inprocess"):
+        c = p[tr]["cpu_us_per_event"]
+        for part in ("orchestrator", "agents", "total"):
+            _check_stat(c[part], f"paper_st.{tr}.cpu.{part}")
+        assert c["total"]["median"] == pytest.approx(c["orchestrator"]["median"] + c["agents"]["median"])
+    assert p["inprocess"]["cpu_us_per_event"]["agents"]["median"] == 0.0  # no agent processes
+    for k in ("cpu_floor_us", "cpu_floor_ratio_to_reference"):
+        _check_stat(p["zenoh"][k], f"paper_st.zenoh.{k}")
+
+
+def test_event_steps(result):
+    f = result[0]["event_steps"]
+    assert f["instants"] > 100  # the one-agent instants of the traced run
+    kinds = [st["kind"] for st in f["steps"]]
+    assert kinds.count("transport") == 4 and set(kinds) == {"transport", "python", "both"}
+    for st in f["steps"]:
+        _check_stat(st["median_us"], f"event_steps.{st['step']}")
+        assert st["median_us"]["median"] >= 0
+    for k in ("transport_us", "python_us", "serve_us", "total_median_us", "us_per_event"):
+        _check_stat(f[k], f"event_steps.{k}")
+    # the steps are consecutive: their medians add up to about the chain's median
+    total = sum(st["median_us"]["median"] for st in f["steps"])
+    assert 0.5 * f["total_median_us"]["median"] <= total <= 2.0 * f["total_median_us"]["median"]
 
 
 def test_startup_and_memory(result):
@@ -131,7 +158,8 @@ def test_targets(result):
 
 def test_table_has_every_section(result):
     text = bench.format_report(result[0])
-    for head in ("(a) raw Zenoh", "(b) paper scenario, ST", "(c) agent start-up", "(d) paper scenario, ET",
+    for head in ("(a) raw Zenoh", "(b) paper scenario, ST", "(f) one ST event over Zenoh",
+                 "no event can take less than", "(c) agent start-up", "(d) paper scenario, ET",
                  "(e) scale", "against events", "targets (issue 6)"):
         assert head in text
 
