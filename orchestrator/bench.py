@@ -13,6 +13,8 @@ Sections (each figure repeated ``repeat`` times, reported as median and spread m
 - ``paper_st``: the paper scenario under ST over Zenoh and in-process: wall time, events/s,
   messages/s, the wall cost per event and its ratio to ``reference_us`` (over Zenoh), and what
   Zenoh adds per event over the same events computed in-process.
+  ``inprocess_floor``: the MCAP records and msgpack messages of the same events made alone,
+  without the model: the most events/s the in-process transport could reach.
 - ``startup``: time until N agents are ready (`ZenohSwarm.start` including the Init command)
   with the fork launcher for every N, and fresh interpreters (``exec``) for the smallest N as the
   reference; memory per agent (PSS from ``/proc/<pid>/smaps_rollup``, RSS when unavailable).
@@ -437,6 +439,45 @@ def _cpu_s(pid: int) -> float | None:
         return None
 
 
+def inprocess_floor(events: int, messages: int, out_dir: str | Path) -> dict:
+    """What an in-process ST event costs at the least whatever the model computes: its MCAP
+    records (one event record, one per message) and its msgpack wire (a grant, a query and a reply
+    per neighbour, a report), made alone in the same numbers as a run. In us per event."""
+    from agent import wire
+
+    from .recorder import Recorder
+
+    deg = max(1, round(messages / events / 2))          # neighbours queried per event
+    path = Path(out_dir) / "floor.mcap"
+    rec = Recorder(path, 8, {})
+    ev = {"t": 0.001234567, "t_ns": 1234567, "agent": 3, "condition": "58", "p_norm": 12.345678901234,
+          "e_norm": 1.2345678901234, "eps_norm": 0.012345678901234, "next_t": 0.001244567,
+          "T1": 0.0123456789, "T2": 1.0123456789e-05,
+          "details": {"T1": 0.0123456789, "T2": 1.0123456789e-05, "phi1": 1234.56789}}
+    t0 = time.perf_counter()
+    for k in range(events):
+        rec.event(1 + k % 8, ev)
+    for k in range(messages):
+        rec.message(1234567 + k, 1 + k % 8, 1 + (k + 1) % 8, "query" if k % 2 else "reply", 57)
+    rec.finish()
+    recording = 1e6 * (time.perf_counter() - t0) / events
+    path.unlink(missing_ok=True)
+    run, vec = "0123abcd", [1.2345678901234, -2.345678901234, 3.45678901234]
+    report = wire.Report(run, 3, None, 1244567, [[1234567, "58", 12.3, 1.2, 0.01, 1244567, ev["details"]]],
+                         [[1234567, 3, 2, "query", 40], [1234567, 2, 3, "reply", 95]] * deg, [])
+    n = min(events, 2000)
+    t0 = time.perf_counter()
+    for k in range(n):
+        wire.decode(wire.Grant(run, 1234567 + k, []).encode(), wire.Grant, run=run)
+        for j in range(deg):
+            wire.decode(wire.StateQuery(run, 1234567 + k, 3, j, 0).encode(), wire.StateQuery, run=run)
+            wire.decode(wire.StateReply(run, 1234567 + k, j, vec, [vec[0]], vec).encode(), wire.StateReply, run=run)
+        wire.decode(report.encode(), wire.Report, run=run)
+    wire_us = 1e6 * (time.perf_counter() - t0) / n
+    return {"recording_us": recording, "wire_us": wire_us, "total_us": recording + wire_us,
+            "max_events_per_s": 1e6 / (recording + wire_us)}
+
+
 def traced_run(sc, dz, out_dir: str | Path) -> dict:
     """One ST run over Zenoh with `agent.trace` marks in every process, cut into the steps of an
     event by `orchestrator.timeline.breakdown`."""
@@ -596,6 +637,8 @@ def run_bench(cfg: dict, progress: Callable[[str], None] | None = _progress) -> 
                  for f, h in zip(full_runs, half_runs)])
         pst["reference_us"] = ref
         pst["reference_client_us"] = ref_client
+        floors = [inprocess_floor(pst["inprocess"]["events"], pst["inprocess"]["messages"], tmp) for _ in range(K)]
+        pst["inprocess_floor"] = {k: stat([f[k] for f in floors]) for k in floors[0]}
         pairs = list(zip(per_event["zenoh"], per_event["inprocess"]))
         pst["zenoh_over_inprocess"] = stat([a / b for a, b in pairs])
         # what Zenoh adds per event over the same events computed in-process, against (a)
@@ -785,6 +828,10 @@ def format_report(res: dict) -> str:
     ci = p["inprocess"]["cpu_us_per_event"]
     if ci["total"] is not None:
         parts[-1] += f"\nCPU per event in-process, us: {_fmt(ci['total'])}"
+    fl = p["inprocess_floor"]
+    parts[-1] += (f"\nIn-process floor, the same records and wire messages made alone, us per event: MCAP "
+                  f"{_fmt(fl['recording_us'])} + msgpack {_fmt(fl['wire_us'])} = {_fmt(fl['total_us'])}, "
+                  f"at most {_fmt(fl['max_events_per_s'])} events/s with no model at all")
 
     f = res.get("event_steps")
     if f:

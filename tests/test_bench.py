@@ -87,6 +87,12 @@ def test_paper_st(result):
     assert p["inprocess"]["cpu_us_per_event"]["agents"]["median"] == 0.0  # no agent processes
     for k in ("cpu_floor_us", "cpu_floor_ratio_to_reference"):
         _check_stat(p["zenoh"][k], f"paper_st.zenoh.{k}")
+    fl = p["inprocess_floor"]
+    for k in ("recording_us", "wire_us", "total_us", "max_events_per_s"):
+        _check_stat(fl[k], f"paper_st.inprocess_floor.{k}")
+    assert fl["total_us"]["median"] == pytest.approx(fl["recording_us"]["median"] + fl["wire_us"]["median"])
+    # the floor is a part of what a real in-process event costs
+    assert fl["total_us"]["median"] < p["inprocess"]["us_per_event"]["median"]
 
 
 def test_event_steps(result):
