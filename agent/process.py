@@ -164,12 +164,15 @@ class ZenohNet:
             return {j: self._inbox.pop((t_ns, j)) for j in senders}
 
     def close(self) -> None:
-        for q in self._queriers.values():
-            q.undeclare()  # type: ignore[attr-defined]
-        for s in self._subscribers:
-            s.undeclare()
+        """Undeclare what this net declared; each on its own, so one failure does not keep the others."""
+        items = [*self._queriers.values(), *self._subscribers]
         if self._publisher is not None:
-            self._publisher.undeclare()
+            items.append(self._publisher)
+        for item in items:
+            try:
+                item.undeclare()  # type: ignore[attr-defined]
+            except Exception:  # noqa: BLE001 - the session is closed right after
+                pass
 
 
 def serve(connect: str, run: str, agent_id: int, timeout: float = 10.0) -> int:
@@ -229,8 +232,8 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
         # the neighbours' state queries (served on Zenoh's threads) waiting.
         declared.append(session.declare_queryable(
             keys.key(run, agent_id, "ctl"), zenoh.handlers.Callback(on_command, indirect=False)))
-        declared.append(session.liveliness().declare_subscriber(
-            keys.orchestrator_alive(run), on_orchestrator))
+        declared.append(session.liveliness().declare_subscriber(  # no Python thread of its own
+            keys.orchestrator_alive(run), zenoh.handlers.Callback(on_orchestrator, indirect=False)))
         declared.append(session.liveliness().declare_token(keys.alive(run, agent_id)))
         while not rt.stopped:
             try:
@@ -255,14 +258,13 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
                 trace.mark("c3", agent_id)
         return 0
     finally:
-        trace.flush()
-        net.close()
-        for d in reversed(declared):
+        # Every step on its own: a failed undeclare (the router already gone) must not skip
+        # session.close(), or Zenoh's threads keep this process alive after its work is done.
+        for step in (trace.flush, net.close, *(d.undeclare for d in reversed(declared)), session.close):
             try:
-                d.undeclare()
-            except zenoh.ZError:
-                pass
-        session.close()
+                step()
+            except Exception as exc:  # noqa: BLE001 - leaving anyway
+                print(f"agent {agent_id}: while leaving: {type(exc).__name__}: {exc}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:

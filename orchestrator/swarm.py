@@ -336,10 +336,12 @@ class ZenohSwarm:
             self._alive_cond.notify_all()
 
     def start(self, configs: list[AgentConfig]) -> None:
+        import zenoh
+
         self._open()
         assert self.session is not None
-        self._declared.append(self.session.liveliness().declare_subscriber(
-            keys.alive(self.run, "*"), self._on_alive, history=True))
+        self._declared.append(self.session.liveliness().declare_subscriber(  # no Python thread of its own
+            keys.alive(self.run, "*"), zenoh.handlers.Callback(self._on_alive, indirect=False), history=True))
         self._declared.append(self.session.liveliness().declare_token(keys.orchestrator_alive(self.run)))
         env = dict(os.environ)
         # One BLAS thread per agent: the matrices are 9x9, and N processes each spinning a
