@@ -279,7 +279,7 @@ def zenoh_latency(samples: int, warmup: int, nbytes: int = PAYLOAD_BYTES,
             events: queue.SimpleQueue = queue.SimpleQueue()
             t0 = time.perf_counter_ns()
             session.get(keys[0], zenoh.handlers.Callback(
-                lambda r: events.put(r.ok is not None), drop=lambda: events.put(None)),
+                lambda r: events.put(r.ok is not None), drop=lambda: events.put(None), indirect=False),
                 payload=payload, timeout=5.0)
             ok = False
             while True:
