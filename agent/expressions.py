@@ -245,6 +245,20 @@ def _compile(tree: Tree) -> Callable[[float, float, float], float]:
     raise AssertionError(f"unknown tree node {tag!r}")  # pragma: no cover
 
 
+def _checked(text: str, fn: Callable[[float, float, float], float], t: float, i: int, N: int,
+             fi: float, fN: float) -> float:
+    """fn(t, i, N) as a finite float, or an `ExpressionError` naming the expression and the point."""
+    try:
+        value = fn(float(t), fi, fN)
+    except (OverflowError, ValueError, ZeroDivisionError) as exc:
+        raise ExpressionError(
+            f"expression {text!r} cannot be evaluated at t={t!r}, i={i!r}, N={N!r}: {exc}"
+        ) from None
+    if not math.isfinite(value):
+        raise ExpressionError(f"expression {text!r} is not finite at t={t!r}, i={i!r}, N={N!r}: {value!r}")
+    return value
+
+
 def _fold(tree: Tree, i: float, N: float) -> Tree:
     """``tree`` with every subtree that does not use t replaced by its value for (i, N); a subtree
     whose value raises or is not finite is kept, so that it fails where `Expr.evaluate` fails."""
@@ -313,17 +327,7 @@ class Expr:
 
     def evaluate(self, t: float, i: int, N: int) -> float:
         """The value at time ``t`` for agent ``i`` (1-based) of ``N``. Always a finite float."""
-        try:
-            value = self._fn(float(t), float(i), float(N))
-        except (OverflowError, ValueError, ZeroDivisionError) as exc:
-            raise ExpressionError(
-                f"expression {self.text!r} cannot be evaluated at t={t!r}, i={i!r}, N={N!r}: {exc}"
-            ) from None
-        if not math.isfinite(value):
-            raise ExpressionError(
-                f"expression {self.text!r} is not finite at t={t!r}, i={i!r}, N={N!r}: {value!r}"
-            )
-        return value
+        return _checked(self.text, self._fn, t, i, N, float(i), float(N))
 
     __call__ = evaluate
 
@@ -336,17 +340,7 @@ class Expr:
         text = self.text
 
         def at(t: float) -> float:
-            try:
-                value = fn(t, fi, fN)
-            except (OverflowError, ValueError, ZeroDivisionError) as exc:
-                raise ExpressionError(
-                    f"expression {text!r} cannot be evaluated at t={t!r}, i={i!r}, N={N!r}: {exc}"
-                ) from None
-            if not math.isfinite(value):
-                raise ExpressionError(
-                    f"expression {text!r} is not finite at t={t!r}, i={i!r}, N={N!r}: {value!r}"
-                )
-            return value
+            return _checked(text, fn, t, i, N, fi, fN)
 
         return at
 
