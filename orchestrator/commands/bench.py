@@ -6,14 +6,16 @@ import argparse
 import json
 
 EXAMPLES = """examples:
-  python -m orchestrator bench --quick             # about 20 s: every figure, small sizes
-  python -m orchestrator bench --repeat 3          # several minutes: N = 8, 32, 64 (+128 in-process)
+  python -m orchestrator bench --quick             # about 30 s: every figure, small sizes
+  python -m orchestrator bench --repeat 3          # 2-4 minutes: N = 8, 32, 64 (+128 in-process)
   python -m orchestrator bench --sizes 8,32 --json > bench.json
   python -m orchestrator bench --full              # N = 128 over Zenoh too
 
-Sections: (a) raw Zenoh round trips and 3-neighbour fan-out, (b) the paper scenario under ST
-over Zenoh and in-process (cost per event against (a)), (c) agent start-up and memory per agent,
-(d) ET cost per monitoring check, (e) scale: ST against N and against the number of events.
+Sections: (a) raw Zenoh round trips and 3-neighbour fan-out, with their CPU time, (b) the paper
+scenario under ST over Zenoh and in-process (cost per event against (a), CPU time per event and
+the floor it sets, the in-process floor of records and wire messages), (f) one ST event over
+Zenoh step by step (traced), (c) agent start-up and memory per agent, (d) ET cost per monitoring
+check, (e) scale: ST against N and against the number of events.
 Figures are medians over --repeat runs with their spread [min-max]; progress goes to stderr.
 """
 
@@ -41,9 +43,10 @@ def _positive(text: str) -> int:
 def add_parser(sub) -> None:
     b = sub.add_parser("bench", help="measure the co-simulation's costs against raw Zenoh on this machine",
                        description="Measure, in one run and side by side: raw Zenoh latencies, the paper "
-                                   "scenario's cost per event (ST, Zenoh and in-process), agent start-up "
-                                   "and memory, the ET cost per check, and how wall time grows with N "
-                                   "and with the number of events.",
+                                   "scenario's cost per event (ST, Zenoh and in-process) and what bounds "
+                                   "it (CPU time, floors, the steps of an event), agent start-up and "
+                                   "memory, the ET cost per check, and how wall time grows with N and "
+                                   "with the number of events.",
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     b.add_argument("--repeat", type=_positive, default=1, help="repeat each figure K times (default 1)")
     b.add_argument("--quick", action="store_true",
