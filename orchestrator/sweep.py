@@ -183,14 +183,16 @@ class Sweep:
 def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
               params: dict[str, list[float]] | None = None, *, horizon: float | None = None,
               transport: str = "inprocess", out_dir: str | Path = "logs/sweep",
-              progress: bool | None = None, on_row: Callable[[SweepRow], None] | None = None) -> Sweep:
+              progress: bool | None = None, on_row: Callable[[SweepRow], None] | None = None,
+              jobs: int = 1) -> Sweep:
     """Run every (parameters, seed, rule) combination of a scenario; returns the `Sweep`.
 
-    Logs go to ``out_dir`` as ``<scenario>_<rule>_seed<N>[_<param>-<value>...].mcap``.
+    Logs go to ``out_dir`` as ``<scenario>_<rule>_seed<N>[_<param>-<value>...].mcap``. ``jobs``
+    > 1 runs that many in-process runs at once in forked worker processes (one per core is what a
+    run can use); the rows, their order and the logs are the same as with ``jobs = 1``.
     """
     from agent.rules import RULES, get_rule
 
-    from . import simulation
     from .design import design, require_runnable
     from .scenario import load_scenario
 
@@ -200,56 +202,116 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
             raise ScenarioError([("--rules", r, f"expected registered rules: {', '.join(sorted(RULES))}")],
                                 "--rules")
         get_rule(r)
+    if jobs < 1:
+        raise ScenarioError([("--jobs", jobs, "expected an integer >= 1")], "--jobs")
+    if jobs > 1 and transport != "inprocess":
+        raise ScenarioError([("--jobs", jobs, "expected 1 with --transport zenoh (runs over Zenoh "
+                              "already use every core; parallel runs would only share them)")], "--jobs")
     base = load_scenario(source, horizon=horizon)
     sw = Sweep(base.name, base.horizon, transport, list(rules), list(seeds), params)
-    combos = sw.combos()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    total = len(combos) * len(seeds) * len(rules)
+    tasks: list[_Task] = []
+    for combo in sw.combos():
+        for seed in seeds:
+            sc = scenario_with(base.with_overrides(seed=seed), combo)
+            dz = design(sc)
+            require_runnable(dz)
+            tag = "".join(f"_{k}-{v:g}" for k, v in combo.items())
+            for rule in rules:
+                tasks.append(_Task(rule, seed, dict(combo), sc, dz, transport,
+                                   out_dir / f"{sc.name}_{rule}_seed{seed}{tag}.mcap", tag))
+    jobs = min(jobs, len(tasks)) if tasks else 1
     if progress is None:
         progress = sys.stderr.isatty()
+    pool, rows = _run_parallel(tasks, jobs) if jobs > 1 else (None, None)  # forks before any thread
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="run", desc="sweep", leave=False)
+        bar = tqdm(total=len(tasks), unit="run", desc="sweep", leave=False)
     try:
-        for combo in combos:
-            for seed in seeds:
-                sc = scenario_with(base.with_overrides(seed=seed), combo)
-                dz = design(sc)
-                require_runnable(dz)
-                tag = "".join(f"_{k}-{v:g}" for k, v in combo.items())
-                for rule in rules:
-                    if bar is not None:
-                        bar.set_postfix_str(f"{rule} seed {seed}{' ' + tag[1:] if tag else ''}")
-                    path = out_dir / f"{sc.name}_{rule}_seed{seed}{tag}.mcap"
-                    t0 = time.perf_counter()
-                    res = simulation.run(sc, dz, rule, transport=transport, path=path, progress=False)
-                    wall = time.perf_counter() - t0
-                    bad, samples = violations_13(path, float(dz.mu_e), sc.n_agents)
-                    by_cond: dict[str, int] = {}
-                    for a in res.agents:
-                        for c, k in a["triggers"]["by_condition"].items():
-                            by_cond[c] = by_cond.get(c, 0) + int(k)
-                    st = res.settling
-                    row = SweepRow(
-                        rule=rule, seed=seed, params=dict(combo), messages=res.total_messages,
-                        events=res.total_triggers, by_condition=by_cond,
-                        settling_5pct_D0=st.get("settling_5pct_D0"),
-                        settling_2pct_D0=st.get("settling_2pct_D0"),
-                        settling_5pct_peak=st.get("settling_5pct_peak"),
-                        D0=st.get("D0"), D_final=st.get("D_final"), violations_13=bad, samples=samples,
-                        wall_time_s=wall, log=str(path))
-                    sw.rows.append(row)
-                    if on_row is not None:
-                        on_row(row)
-                    if bar is not None:
-                        bar.update(1)
+        for k, task in enumerate(tasks):
+            if rows is None:
+                if bar is not None:
+                    bar.set_postfix_str(f"{task.rule} seed {task.seed}{' ' + task.tag[1:] if task.tag else ''}")
+                row = _run_task(task)
+            else:
+                row = rows[k].result()  # in task order, as they finish
+            sw.rows.append(row)
+            if on_row is not None:
+                on_row(row)
+            if bar is not None:
+                bar.update(1)
     finally:
         if bar is not None:
             bar.close()
+        if pool is not None:  # after an error or Ctrl-C: no queued run starts, the workers end
+            pool.shutdown(wait=True, cancel_futures=True)
     return sw
+
+
+@dataclass(frozen=True)
+class _Task:
+    """One run of a sweep, everything it needs (workers get it through fork, not pickling: a
+    scenario holds compiled expressions)."""
+
+    rule: str
+    seed: int | None
+    params: dict
+    scenario: Any
+    design: Any
+    transport: str
+    path: Path
+    tag: str
+
+
+def _run_task(task: _Task) -> SweepRow:
+    from . import simulation
+
+    t0 = time.perf_counter()
+    res = simulation.run(task.scenario, task.design, task.rule, transport=task.transport,
+                         path=task.path, progress=False)
+    wall = time.perf_counter() - t0
+    bad, samples = violations_13(task.path, float(task.design.mu_e), task.scenario.n_agents)
+    by_cond: dict[str, int] = {}
+    for a in res.agents:
+        for c, k in a["triggers"]["by_condition"].items():
+            by_cond[c] = by_cond.get(c, 0) + int(k)
+    st = res.settling
+    return SweepRow(
+        rule=task.rule, seed=task.seed, params=dict(task.params), messages=res.total_messages,
+        events=res.total_triggers, by_condition=by_cond,
+        settling_5pct_D0=st.get("settling_5pct_D0"), settling_2pct_D0=st.get("settling_2pct_D0"),
+        settling_5pct_peak=st.get("settling_5pct_peak"),
+        D0=st.get("D0"), D_final=st.get("D_final"), violations_13=bad, samples=samples,
+        wall_time_s=wall, log=str(task.path))
+
+
+#: The tasks of the parallel sweep being run: set before the workers fork, read by them by index.
+_TASKS: list[_Task] = []
+
+
+def _run_indexed(k: int) -> SweepRow:
+    return _run_task(_TASKS[k])
+
+
+def _run_parallel(tasks: list[_Task], jobs: int) -> tuple[Any, list]:
+    """The pool and the futures of every task's row, run by ``jobs`` forked workers (no session or
+    thread is open in this process when they fork: nothing of Zenoh runs in an in-process sweep)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        raise ScenarioError([("--jobs", jobs, "expected 1 on this platform (no fork)")], "--jobs")
+    global _TASKS
+    _TASKS = tasks
+    ex = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
+    try:
+        return ex, [ex.submit(_run_indexed, k) for k in range(len(tasks))]
+    except BaseException:
+        ex.shutdown(wait=True, cancel_futures=True)
+        raise
 
 
 # ---------------------------------------------------------------------------- output

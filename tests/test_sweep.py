@@ -47,6 +47,25 @@ def small_sweep(tmp_path_factory):
                            out_dir=out, progress=False), out
 
 
+def test_parallel_sweep_gives_the_same_rows_and_logs(small_sweep, tmp_path) -> None:
+    """jobs = 2 (forked workers) against the sequential sweep: the same rows in the same order,
+    wall time apart, and logs with the same messages."""
+    from orchestrator import logread
+
+    seq, seq_out = small_sweep
+    par = sweep.run_sweep("paper", ["st", "st-local"], [0, 1], {"kappa": [3.0]}, horizon=0.004,
+                          out_dir=tmp_path, progress=False, jobs=2)
+    strip = lambda r: {k: v for k, v in r.to_json().items() if k not in ("wall_time_s", "log")}
+    assert [strip(r) for r in par.rows] == [strip(r) for r in seq.rows]
+    for a, b in zip(seq.rows, par.rows):
+        recs = lambda p: [(t, r) for t, _, r in logread.iter_records(p) if not t.startswith("/run")]
+        assert recs(a.log) == recs(b.log)
+    with pytest.raises(ScenarioError, match="--jobs"):
+        sweep.run_sweep("paper", ["st"], [0], horizon=0.001, out_dir=tmp_path, jobs=2, transport="zenoh")
+    with pytest.raises(ScenarioError, match="--jobs"):
+        sweep.run_sweep("paper", ["st"], [0], horizon=0.001, out_dir=tmp_path, jobs=0)
+
+
 def test_sweep_runs_every_combination(small_sweep) -> None:
     sw, out = small_sweep
     assert [(r.rule, r.seed, r.params) for r in sw.rows] == [

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 EXAMPLES = """examples:
-  python -m orchestrator sweep --rules st,st-local,et --seeds 0-4
+  python -m orchestrator sweep --rules st,st-local,et --seeds 0-4 --jobs 0
   python -m orchestrator sweep --rules st,st-local --seeds 0 --horizon 0.5 -o sweep.png
   python -m orchestrator sweep --rules st,st-local --param kappa=2,3 --param mu_e=0.3,0.45 --json
 
@@ -14,6 +14,18 @@ Each combination (parameter values x seed x rule) is one run with its own MCAP l
 viol(13) counts the recording-grid samples of /agent_<i>/state with e_norm > mu_e p_norm.
 A rule defined outside `agent`: name its module in $FORMATION_COSIM_RULES (see the README).
 """
+
+
+def _jobs(text: str) -> int:
+    import os
+
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 0 (0: one per CPU)")
+    return n or (os.cpu_count() or 1)
 
 
 def add_parser(sub) -> None:
@@ -38,6 +50,9 @@ def add_parser(sub) -> None:
     s.add_argument("-o", "--figure", default=None, metavar="FIG.png",
                    help="write a figure of messages against final formation error per rule")
     s.add_argument("--json", action="store_true", help="print the runs and sums as one JSON object")
+    s.add_argument("--jobs", "-j", type=_jobs, default=1, metavar="N",
+                   help="in-process runs at once, in forked worker processes (default 1; 0: one per "
+                        "CPU); the table and the logs are the same for any N")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -52,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         params[name] = values
     sw = sweep.run_sweep(args.scenario, rules, seeds, params, horizon=args.horizon,
                          transport=args.transport, out_dir=args.out,
-                         progress=False if args.no_progress else None)
+                         progress=False if args.no_progress else None, jobs=args.jobs)
     if args.json:
         print(sweep.to_json_text(sw))
     else:
