@@ -20,7 +20,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from .errors import ScenarioError
 
@@ -224,30 +224,32 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
     jobs = min(jobs, len(tasks)) if tasks else 1
     if progress is None:
         progress = sys.stderr.isatty()
-    pool, rows = _run_parallel(tasks, jobs) if jobs > 1 else (None, None)  # forks before any thread
+    if jobs > 1 and "fork" not in __import__("multiprocessing").get_all_start_methods():
+        raise ScenarioError([("--jobs", jobs, "expected 1 on this platform (no fork)")], "--jobs")
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), unit="run", desc="sweep", leave=False)
+
+    def one_by_one() -> Iterator[SweepRow]:
+        for task in tasks:
+            if bar is not None:
+                bar.set_postfix_str(f"{task.rule} seed {task.seed}{' ' + task.tag[1:] if task.tag else ''}")
+            yield _run_task(task)
+
+    rows = _run_parallel(tasks, jobs) if jobs > 1 else one_by_one()
     try:
-        for k, task in enumerate(tasks):
-            if rows is None:
-                if bar is not None:
-                    bar.set_postfix_str(f"{task.rule} seed {task.seed}{' ' + task.tag[1:] if task.tag else ''}")
-                row = _run_task(task)
-            else:
-                row = rows[k].result()  # in task order, as they finish
+        for row in rows:
             sw.rows.append(row)
             if on_row is not None:
                 on_row(row)
             if bar is not None:
                 bar.update(1)
     finally:
+        rows.close()  # a parallel sweep stopped early interrupts its runs in flight
         if bar is not None:
             bar.close()
-        if pool is not None:  # after an error or Ctrl-C: no queued run starts, the workers end
-            pool.shutdown(wait=True, cancel_futures=True)
     return sw
 
 
@@ -292,26 +294,77 @@ def _run_task(task: _Task) -> SweepRow:
 _TASKS: list[_Task] = []
 
 
-def _run_indexed(k: int) -> SweepRow:
-    return _run_task(_TASKS[k])
+def _worker(k: int, conn: Any) -> None:
+    """A forked worker: run task k, send its row (or what went wrong, as text) and exit."""
+    try:
+        conn.send(("row", _run_task(_TASKS[k])))
+    except KeyboardInterrupt:
+        conn.send(("error", "interrupted"))
+    except BaseException as exc:  # noqa: BLE001 - reported by the parent
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
 
 
-def _run_parallel(tasks: list[_Task], jobs: int) -> tuple[Any, list]:
-    """The pool and the futures of every task's row, run by ``jobs`` forked workers (no session or
-    thread is open in this process when they fork: nothing of Zenoh runs in an in-process sweep)."""
+def _run_parallel(tasks: list[_Task], jobs: int) -> Iterator[SweepRow]:
+    """The rows of ``tasks`` in task order, computed by up to ``jobs`` forked workers at a time
+    (one process per run; no Zenoh session or other thread is open here when they fork). When
+    the caller stops early (an error, Ctrl-C), the runs in flight get SIGINT, finish their logs
+    as interrupted, and are waited for; no further run starts."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    import os
+    import signal
+    from multiprocessing.connection import wait
 
-    if "fork" not in multiprocessing.get_all_start_methods():
-        raise ScenarioError([("--jobs", jobs, "expected 1 on this platform (no fork)")], "--jobs")
+    from .errors import RunError
+
     global _TASKS
     _TASKS = tasks
-    ex = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
+    ctx = multiprocessing.get_context("fork")
+    running: dict[int, tuple[Any, Any]] = {}
+    done: dict[int, tuple[str, Any]] = {}
+    started = emitted = 0
     try:
-        return ex, [ex.submit(_run_indexed, k) for k in range(len(tasks))]
-    except BaseException:
-        ex.shutdown(wait=True, cancel_futures=True)
-        raise
+        while emitted < len(tasks):
+            while started < len(tasks) and len(running) < jobs:
+                recv, send = ctx.Pipe(duplex=False)
+                proc = ctx.Process(target=_worker, args=(started, send), daemon=True)
+                proc.start()
+                send.close()
+                running[started] = (proc, recv)
+                started += 1
+            ready = wait([recv for _, recv in running.values()])
+            for k, (proc, recv) in list(running.items()):
+                if recv not in ready:
+                    continue
+                try:
+                    done[k] = recv.recv()
+                except EOFError:
+                    proc.join()
+                    done[k] = ("error", f"its worker process ended with exit code {proc.exitcode}")
+                proc.join()
+                recv.close()
+                del running[k]
+            while emitted in done:
+                kind, value = done.pop(emitted)
+                t = tasks[emitted]
+                if kind != "row":
+                    raise RunError(f"run {t.rule}, seed {t.seed}{' ' + t.tag[1:] if t.tag else ''} "
+                                   f"({t.path}): {value}")
+                yield value
+                emitted += 1
+    finally:
+        for proc, _ in running.values():
+            try:
+                os.kill(proc.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        for proc, recv in running.values():
+            proc.join(10.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+            recv.close()
 
 
 # ---------------------------------------------------------------------------- output
