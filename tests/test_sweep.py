@@ -126,3 +126,33 @@ def test_cli_sweep_refuses_unknown_rules_and_params(tmp_path, capsys) -> None:
     assert "nope" in capsys.readouterr().err
     assert main(["sweep", "--param", "zeta=1", "--out", str(tmp_path), "--no-progress"]) == 2
     assert "zeta" in capsys.readouterr().err
+
+
+def test_parallel_sweep_stops_its_runs_on_sigint(tmp_path) -> None:
+    """SIGINT to a --jobs 2 sweep (to it alone, not its group): the runs in flight finish their
+    logs as interrupted, no further run starts, everything is gone at once, exit 130."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from orchestrator import logread
+
+    p = subprocess.Popen([sys.executable, "-m", "orchestrator", "sweep", "--rules", "st,et", "--seeds", "0-3",
+                          "--horizon", "1.0", "--out", str(tmp_path), "--no-progress", "--jobs", "2"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while len(list(tmp_path.glob("*.mcap"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)  # both workers have opened their logs
+    time.sleep(0.5)
+    os.kill(p.pid, signal.SIGINT)
+    t0 = time.monotonic()
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130, err
+    assert time.monotonic() - t0 < 10
+    logs = sorted(tmp_path.glob("*.mcap"))
+    assert [x.name for x in logs] == ["paper_et_seed0.mcap", "paper_st_seed0.mcap"]  # nothing else started
+    for log in logs:  # finished files, each with its 'interrupted' record
+        errors = [r for t, _, r in logread.iter_records(log) if t == "/run/error"]
+        assert [e["message"] for e in errors] == ["interrupted"], log
