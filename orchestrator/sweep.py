@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import multiprocessing
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -224,12 +225,14 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
     jobs = min(jobs, len(tasks)) if tasks else 1
     if progress is None:
         progress = sys.stderr.isatty()
-    if jobs > 1 and "fork" not in __import__("multiprocessing").get_all_start_methods():
+    if jobs > 1 and "fork" not in multiprocessing.get_all_start_methods():
         raise ScenarioError([("--jobs", jobs, "expected 1 on this platform (no fork)")], "--jobs")
     bar = None
     if progress:
         from tqdm import tqdm
 
+        if jobs > 1:
+            tqdm.monitor_interval = 0  # no monitor thread: the workers fork from this process
         bar = tqdm(total=len(tasks), unit="run", desc="sweep", leave=False)
 
     def one_by_one() -> Iterator[SweepRow]:
@@ -311,7 +314,6 @@ def _run_parallel(tasks: list[_Task], jobs: int) -> Iterator[SweepRow]:
     (one process per run; no Zenoh session or other thread is open here when they fork). When
     the caller stops early (an error, Ctrl-C), the runs in flight get SIGINT, finish their logs
     as interrupted, and are waited for; no further run starts."""
-    import multiprocessing
     import os
     import signal
     from multiprocessing.connection import wait
