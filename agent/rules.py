@@ -182,6 +182,14 @@ class EventTriggered(Rule):
         return Verdict(v.condition, v.norm_e, {"eps_watched": v.norm_eps_watched})
 
 
+def _phi1_T1(cfg: AgentConfig, norms: trg.StNorms, ctx: EventContext) -> tuple[float, float, float]:
+    """(Phi_1 (49) with clamp (50), ||p_i||, T1 (56)) at an event: what both self-triggered rules use."""
+    phi1 = trg.phi_1(ctx.p, ctx.eps, ((w, p_j, e_j) for _, w, p_j, e_j in ctx.neighbours),
+                     cfg.kappa, norms)
+    n_p = trg.norm(ctx.p)
+    return phi1, n_p, trg.st_T1(n_p, phi1, cfg.mu_e, cfg.norm_A)
+
+
 @register
 class SelfTriggered(Rule):
     """The paper's self-triggered rule (49): t_{k+1} = t_k + min(T1 (56), T2 (59)), clamp (50)."""
@@ -196,10 +204,7 @@ class SelfTriggered(Rule):
 
     def next_instant(self, ctx: EventContext) -> Decision:
         cfg = self.cfg
-        phi1 = trg.phi_1(ctx.p, ctx.eps, ((w, p_j, e_j) for _, w, p_j, e_j in ctx.neighbours),
-                         cfg.kappa, self.norms)
-        n_p = trg.norm(ctx.p)
-        T1 = trg.st_T1(n_p, phi1, cfg.mu_e, cfg.norm_A)
+        phi1, n_p, T1 = _phi1_T1(cfg, self.norms, ctx)
         T2 = trg.st_T2(n_p, trg.norm(ctx.eps), cfg.mu_e, cfg.mu_E, cfg.norm_AGC)
         s = trg.st_schedule(T1, T2)
         return Decision(s.dt, s.condition, {"T1": T1, "T2": T2, "phi1": phi1})
@@ -228,9 +233,7 @@ class SelfTriggeredLocal(Rule):
 
     def next_instant(self, ctx: EventContext) -> Decision:
         cfg = self.cfg
-        phi1 = trg.phi_1(ctx.p, ctx.eps, ((w, p_j, e_j) for _, w, p_j, e_j in ctx.neighbours),
-                         cfg.kappa, self.norms)
-        T1 = trg.st_T1(trg.norm(ctx.p), phi1, cfg.mu_e, cfg.norm_A)
+        phi1, _, T1 = _phi1_T1(cfg, self.norms, ctx)
         # Nothing beyond the horizon matters; T1 caps the scan (the event comes at T1 anyway).
         cap = min(T1, (cfg.horizon_ns - ctx.t_ns) / 1e9)
         s = self.crossing.first(ctx.E, ctx.eps, local_threshold(ctx.p, cfg.mu_e, cfg.mu_E), cap)

@@ -67,7 +67,8 @@ def _instants(marks: list[tuple[int, str, list[str]]]) -> list[dict[str, int]]:
 
 def breakdown(directory: str | Path) -> dict:
     """Median us per step over the one-agent instants of a traced run, and the sums by kind."""
-    rows = [r for r in _instants(read_marks(directory))
+    marks = read_marks(directory)
+    rows = [r for r in _instants(marks)
             if all(a in r and b in r and r[b] >= r[a] for _, a, b, _ in STEPS)]
     steps = []
     for name, a, b, kind in STEPS:
@@ -75,7 +76,7 @@ def breakdown(directory: str | Path) -> dict:
         steps.append({"step": name, "kind": kind,
                       "median_us": statistics.median(vals) if vals else None})
     total = [(r["next"] - r["o0"]) / 1000 for r in rows]
-    serves = _serves(read_marks(directory))
+    serves = _serves(marks)
     sums = {k: sum(s["median_us"] or 0.0 for s in steps if s["kind"] == k) for k in ("transport", "python")}
     return {"instants": len(rows), "steps": steps,
             "transport_us": sums["transport"], "python_us": sums["python"],
