@@ -10,7 +10,7 @@ p_i(t_k)) and t alone (see `agent.dynamics`): a neighbour's query reads it and n
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -18,9 +18,11 @@ import numpy as np
 
 from . import triggering as trg
 from . import wire
+from .records import (COND_INIT, KIND_PUBLICATION, KIND_QUERY, KIND_REPLY, EventRecord,
+                      MessageRecord, Sample, finite_or_minus_one)
 from .config import AgentConfig
 from .dynamics import Propagator
-from .errors import AgentError, WireError
+from .errors import AgentError, NeighbourError, WireError
 from .expressions import parse
 from .rules import CheckContext, EventContext, get_rule
 
@@ -34,8 +36,8 @@ class Net(Protocol):
         runs once the queries are on their way, before the replies are awaited: the agent's own
         work overlaps the neighbours' (it must not touch what a neighbour's query reads)."""
 
-    def publish(self, payload: bytes) -> None:
-        """Publish to all neighbours (monitored rules)."""
+    def publish(self, t_ns: int, payload: bytes) -> None:
+        """Publish ``payload`` (the estimate of check ``t_ns``) to all neighbours (monitored rules)."""
 
     def collect(self, t_ns: int, senders: tuple[int, ...]) -> dict[int, bytes]:
         """The publications of ``senders`` for check ``t_ns``, waiting for them if need be."""
@@ -76,15 +78,15 @@ class AgentCore:
         self.seg = self._segment(0, cfg.x0 - h0, cfg.x0 - cfg.xhat0, zeros, zeros, np.zeros(m),
                                  cfg.C @ (cfg.x0 - cfg.xhat0))
         self.started = False            # the initial sample at t = 0 has been taken
-        self.pending_condition = trg.COND_INIT
+        self.pending_condition = COND_INIT
         self.next_ns = 0
         self.next_grid_ns = 0
-        self._pending_event: list | None = None
+        self._pending_event: EventRecord | None = None   # sampled, next instant not yet known
         self._phase1: dict[int, wire.StateReply] = {}
         self._check: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
-        self.events: list[list] = []
-        self.messages: list[list] = []
-        self.telemetry: list[list] = []
+        self.events: list[EventRecord] = []
+        self.messages: list[MessageRecord] = []
+        self.telemetry: list[Sample] = []
 
     # ----------------------------------------------------------------- state
     def _segment(self, t0_ns: int, xt0: np.ndarray, E0: np.ndarray, p_held: np.ndarray,
@@ -150,19 +152,20 @@ class AgentCore:
             if g > self.cfg.horizon_ns:
                 break
             x, x_hat, z, E = self._observed(g, seg)
-            self.telemetry.append([g, x.tolist(), x_hat.tolist(), z.tolist(), seg.p_held.tolist(),
-                                   (self.cfg.C @ E).tolist()])
+            self.telemetry.append(Sample(g, x.tolist(), x_hat.tolist(), z.tolist(),
+                                         seg.p_held.tolist(), (self.cfg.C @ E).tolist()))
             self.next_grid_ns = g + rec
 
     # ----------------------------------------------------------------- events
     def _resample(self, t_ns: int, xt: np.ndarray, E: np.ndarray, p: np.ndarray, eps: np.ndarray,
-                  condition: str) -> list:
-        """Start a new segment at t with p_i(t_k) = p; return the event record (next filled later)."""
+                  condition: str) -> EventRecord:
+        """Start a new segment at t with p_i(t_k) = p; return its event (a scheduled rule's next
+        instant and details are added when it schedules)."""
         old = self.seg
         norm_e = trg.norm(old.p_held - p)
         self.seg = self._segment(t_ns, xt, E, p, old.p_held, self.cfg.alpha * (self.cfg.K @ p), eps)
         self.started = True
-        return [t_ns, condition, trg.norm(p), norm_e, trg.norm(eps), -1, {}]
+        return EventRecord(t_ns, self.id, condition, trg.norm(p), norm_e, trg.norm(eps))
 
     def _z_of(self, j: int, t_ns: int, x_hat_j: list) -> np.ndarray:
         return np.array(x_hat_j) - self.h(j, t_ns)
@@ -184,10 +187,10 @@ class AgentCore:
         out = {}
         for j in targets:
             if j not in raw:
-                raise AgentError(f"agent {self.id}: no reply from neighbour {j} at t = {t_ns} ns")
+                raise NeighbourError(f"agent {self.id}: no reply from neighbour {j} at t = {t_ns} ns", j)
             out[j] = self._check_reply(j, t_ns, raw[j], phase == wire.PHASE_SAMPLE)
-            self.messages.append([t_ns, self.id, j, wire.KIND_QUERY, len(payloads[j])])
-            self.messages.append([t_ns, j, self.id, wire.KIND_REPLY, len(raw[j])])
+            self.messages.append(MessageRecord(t_ns, self.id, j, KIND_QUERY, len(payloads[j])))
+            self.messages.append(MessageRecord(t_ns, j, self.id, KIND_REPLY, len(raw[j])))
         return out
 
     def grant(self, t_ns: int, cotriggered: list[int], net: Net) -> None:
@@ -215,7 +218,7 @@ class AgentCore:
 
     def schedule(self, t_ns: int, cotriggered: list[int], net: Net) -> None:
         """Second phase at a same-instant event: fresh p_j from the neighbours that also sampled."""
-        if self._pending_event is None or self._pending_event[0] != t_ns:
+        if self._pending_event is None or self._pending_event.t_ns != t_ns:
             raise AgentError(f"agent {self.id}: schedule at t = {t_ns} ns without a sample there")
         bad = [j for j in cotriggered if j not in self.weights]
         if bad:
@@ -231,15 +234,14 @@ class AgentCore:
         nbrs = tuple((j, self.weights[j], np.array(self._phase1[j].p), np.array(self._phase1[j].eps))
                      for j in self.neighbour_ids)
         ctx = EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, nbrs)
-        d = self.rule.next_instant(ctx)
+        d = self.rule.decide(ctx)
         step = trg.seconds_to_step_ns(d.dt, self.cfg.horizon_ns + 1)
         self.next_ns = t_ns + step
         self.pending_condition = d.condition
         ev = self._pending_event
         assert ev is not None
-        ev[5] = self.next_ns
-        ev[6] = {k: (float(v) if math.isfinite(v) else -1.0) for k, v in d.details.items()}
-        self.events.append(ev)
+        self.events.append(dataclasses.replace(ev, next_ns=self.next_ns,
+                                               details=finite_or_minus_one(d.details)))
         self._pending_event = None
         self._phase1 = {}
 
@@ -251,7 +253,7 @@ class AgentCore:
         self._check = (t_ns, xt, E, z)
         payload = wire.Estimate(self.run, t_ns, self.id, x_hat.tolist()).encode()
         for j in self.neighbour_ids:
-            self.messages.append([t_ns, self.id, j, wire.KIND_PUBLICATION, len(payload)])
+            self.messages.append(MessageRecord(t_ns, self.id, j, KIND_PUBLICATION, len(payload)))
         return payload
 
     def end_check(self, t_ns: int, received: dict[int, bytes]) -> None:
@@ -261,7 +263,7 @@ class AgentCore:
         zs = []
         for j in self.neighbour_ids:
             if j not in received:
-                raise AgentError(f"agent {self.id}: no estimate from neighbour {j} at t = {t_ns} ns")
+                raise NeighbourError(f"agent {self.id}: no estimate from neighbour {j} at t = {t_ns} ns", j)
             m = wire.decode(received[j], wire.Estimate, run=self.run)
             if m.sender != j or m.t_ns != t_ns or len(m.x_hat) != self.cfg.n:
                 raise WireError(f"agent {self.id}: estimate from {m.sender} at {m.t_ns} ns; "
@@ -270,15 +272,15 @@ class AgentCore:
         p = trg.combined_measurement(z_i, zs)
         eps = self.cfg.C @ E
         if not self.started:
-            ev = self._resample(t_ns, xt, E, p, eps, trg.COND_INIT)
+            ev = self._resample(t_ns, xt, E, p, eps, COND_INIT)
         else:
             seg = self.seg
-            v = self.rule.check(CheckContext(self.cfg, t_ns, p, seg.p_held, eps, seg.eps_k))
+            v = self.rule.verdict(CheckContext(self.cfg, t_ns, p, seg.p_held, eps, seg.eps_k))
             if v.condition is None:
                 self._check = None
                 return
-            ev = self._resample(t_ns, xt, E, p, eps, v.condition)
-            ev[6] = {k: float(x) for k, x in v.details.items()}
+            ev = dataclasses.replace(self._resample(t_ns, xt, E, p, eps, v.condition),
+                                     details=finite_or_minus_one(v.details))
         self.events.append(ev)
         self._check = None
 
@@ -292,8 +294,12 @@ class AgentCore:
     def finish(self, t_ns: int) -> None:
         self._telemetry_until(t_ns, inclusive=True)
 
-    def take_report(self, error: str | None = None) -> bytes:
-        rep = wire.Report(self.run, self.id, error, self.next_ns if self.mode == "scheduled" else -1,
-                          self.events, self.messages, self.telemetry)
+    def take_report(self, error: str | None = None, culprit: int = -1) -> bytes:
+        """The buffered records as a `wire.Report` (then cleared); ``error`` and the agent at
+        fault (``culprit``, -1: this one) when the command failed."""
+        rep = wire.Report(self.run, self.id, error, culprit,
+                          self.next_ns if self.mode == "scheduled" else -1,
+                          [e.to_wire() for e in self.events], [m.to_wire() for m in self.messages],
+                          [s.to_wire() for s in self.telemetry])
         self.events, self.messages, self.telemetry = [], [], []
         return rep.encode()

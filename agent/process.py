@@ -18,7 +18,7 @@ import threading
 from typing import Callable
 
 from . import keys, wire
-from .errors import AgentError, WireError
+from .errors import AgentError, NeighbourError, WireError
 from .runtime import Runtime
 from . import trace
 
@@ -69,9 +69,9 @@ class ZenohNet:
                 self._pick(j, payloads[j], answers, out)
             if j not in out:
                 if refusal is not None:
-                    raise AgentError(f"agent {self.id}: neighbour {j} refused the query: {refusal}")
-                raise AgentError(f"agent {self.id}: neighbour {j} did not answer its state query "
-                                 f"within {self.timeout:.3g} s (dead or hung?)")
+                    raise NeighbourError(f"agent {self.id}: neighbour {j} refused the query: {refusal}", j)
+                raise NeighbourError(f"agent {self.id}: neighbour {j} did not answer its state query "
+                                     f"within {self.timeout:.3g} s (dead or hung?)", j)
         return out
 
     def _querier(self, j: int):
@@ -145,7 +145,7 @@ class ZenohNet:
             self._inbox[key] = data
             self._cond.notify_all()
 
-    def publish(self, payload: bytes) -> None:
+    def publish(self, t_ns: int, payload: bytes) -> None:
         assert self._publisher is not None
         self._publisher.put(payload)
 
@@ -158,8 +158,9 @@ class ZenohNet:
                 raise AgentError(f"agent {self.id}: {self._conflict} (a foreign publisher on the run's keys)")
             if not ok:
                 missing = [j for j in senders if (t_ns, j) not in self._inbox]
-                raise AgentError(f"agent {self.id}: neighbours {missing} published no estimate "
-                                 f"for t = {t_ns} ns within {self.timeout:.3g} s (dead or hung?)")
+                raise NeighbourError(f"agent {self.id}: neighbours {missing} published no estimate "
+                                     f"for t = {t_ns} ns within {self.timeout:.3g} s (dead or hung?)",
+                                     missing[0])
             self._now = t_ns
             return {j: self._inbox.pop((t_ns, j)) for j in senders}
 
@@ -181,6 +182,13 @@ def serve(connect: str, run: str, agent_id: int, timeout: float = 10.0) -> int:
     With ``FORMATION_COSIM_PROFILE=DIR`` set, the agent's command loop runs under cProfile and
     writes ``DIR/agent_<id>.prof`` (for ``python -m pstats`` or snakeviz) when it ends.
     """
+    from .rules import load_plugins
+
+    try:
+        load_plugins()  # the rules of $FORMATION_COSIM_RULES, before Init names one of them
+    except AgentError as exc:
+        print(f"agent {agent_id}: {exc}", file=sys.stderr)
+        return 1
     prof_dir = os.environ.get("FORMATION_COSIM_PROFILE")
     if prof_dir:
         import cProfile

@@ -1,15 +1,37 @@
 """Dispatch of orchestrator commands to an `AgentCore`, shared by the Zenoh process and in-process.
 
 Every command is answered with a `Report`; an error inside the agent becomes a Report whose
-``error`` names it, so the orchestrator fails the run with that message instead of timing out.
+``error`` names it (and ``culprit`` the neighbour at fault, when one is), so the orchestrator
+fails the run with that message instead of timing out.
+
+A command runs as a generator (`Runtime.steps`): it yields a `Collect` each time the agent needs
+its neighbours' publications of one monitoring check, and returns the encoded Report. A process
+answers each `Collect` from Zenoh at once (`Runtime.handle`); the in-process swarm steps all its
+agents' generators in lock-step, so both transports run this very code.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Generator
+
 from . import wire
 from .config import AgentConfig
 from .core import AgentCore, Net
-from .errors import AgentError
+from .errors import AgentError, NeighbourError
+
+
+@dataclass(frozen=True)
+class Collect:
+    """What a monitoring check waits for: the publications of ``senders`` for check ``t_ns``."""
+
+    t_ns: int
+    senders: tuple[int, ...]
+
+
+#: A running command: yields `Collect`, is sent the publications (sender -> payload), returns
+#: the encoded Report.
+Steps = Generator[Collect, dict, bytes]
 
 
 class Runtime:
@@ -22,28 +44,46 @@ class Runtime:
         self.core: AgentCore | None = None
         self.stopped = False
 
-    def _need_core(self) -> AgentCore:
-        if self.core is None:
-            raise AgentError(f"agent {self.agent_id}: command before Init")
-        return self.core
-
     def handle(self, payload: bytes) -> bytes:
-        """Run one command and return the encoded Report (never raises for a bad command)."""
+        """Run one command to its end, collecting publications from the `Net` as they are
+        needed, and return the encoded Report (never raises for a bad command)."""
+        steps = self.steps(payload)
+        try:
+            need = next(steps)
+            while True:
+                try:
+                    got = self.net.collect(need.t_ns, need.senders)
+                except Exception as exc:  # handed to the command, which reports it
+                    need = steps.throw(exc)
+                else:
+                    need = steps.send(got)
+        except StopIteration as stop:
+            return stop.value
+
+    def steps(self, payload: bytes) -> Steps:
+        """The command ``payload`` as a generator of the publications it waits for."""
         try:
             cmd = wire.decode(payload, (wire.Init, wire.Grant, wire.Schedule, wire.Window,
                                         wire.Finish, wire.Stop), run=self.run)
-            return self._dispatch(cmd)
+            return (yield from self._dispatch(cmd))
+        except NeighbourError as exc:
+            return self._error(str(exc), exc.neighbour)
         except AgentError as exc:  # WireError included
             return self._error(str(exc))
         except Exception as exc:  # a bug: report it rather than hang the orchestrator
             return self._error(f"agent {self.agent_id}: internal error: {type(exc).__name__}: {exc}")
 
-    def _error(self, text: str) -> bytes:
+    def _error(self, text: str, culprit: int = -1) -> bytes:
         if self.core is not None:
-            return self.core.take_report(error=text)
-        return wire.Report(self.run, self.agent_id, text, -1, [], [], []).encode()
+            return self.core.take_report(error=text, culprit=culprit)
+        return wire.Report(self.run, self.agent_id, text, culprit, -1, [], [], []).encode()
 
-    def _dispatch(self, cmd: wire.Message) -> bytes:
+    def _need_core(self) -> AgentCore:
+        if self.core is None:
+            raise AgentError(f"agent {self.agent_id}: command before Init")
+        return self.core
+
+    def _dispatch(self, cmd: wire.Message) -> Steps:
         if isinstance(cmd, wire.Init):
             cfg = AgentConfig.from_wire(cmd.config)
             if cfg.agent_id != self.agent_id or cfg.run != self.run:
@@ -53,7 +93,7 @@ class Runtime:
         if isinstance(cmd, wire.Stop):
             self.stopped = True
             return self.core.take_report() if self.core else wire.Report(
-                self.run, self.agent_id, None, -1, [], [], []).encode()
+                self.run, self.agent_id, None, -1, -1, [], [], []).encode()
         core = self._need_core()
         if isinstance(cmd, wire.Grant):
             core.grant(cmd.t_ns, cmd.cotriggered, self.net)
@@ -63,8 +103,8 @@ class Runtime:
             if core.mode != "monitored":
                 raise AgentError(f"agent {self.agent_id}: monitoring window for a {core.mode} rule")
             for t in core.checks(cmd.t0_ns, cmd.t1_ns):
-                self.net.publish(core.begin_check(t))
-                core.end_check(t, self.net.collect(t, core.neighbour_ids))
+                self.net.publish(t, core.begin_check(t))
+                core.end_check(t, (yield Collect(t, core.neighbour_ids)))
         elif isinstance(cmd, wire.Finish):
             core.finish(cmd.t_ns)
         return core.take_report()

@@ -15,8 +15,8 @@ from typing import Iterable
 
 import numpy as np
 
-#: Condition names are the paper's equation numbers; "init" is the sample every agent takes at t=0.
-COND_INIT = "init"
+#: Condition names are the paper's equation numbers; "init" (`agent.records.COND_INIT`) is the
+#: sample every agent takes at t=0.
 COND_13 = "13"
 COND_14 = "14"
 COND_55 = "55"

@@ -19,16 +19,12 @@ import msgpack
 
 from .errors import WireError
 
-# Phases of a self-triggered state query (DESIGN.md, "Same instant"): at a grant the agent samples
+# Phases of a self-triggered state query (docs/paper.md, "Same instant"): at a grant the agent samples
 # (x_hat_j, eps_j, and p_j as held *before* any sampling at t); when neighbours sampled at the same
 # instant it asks them again, after every agent sampled, for the p_j they now hold.
 PHASE_SAMPLE = 0
 PHASE_SCHEDULE = 1
 
-# Message kinds as recorded in the log.
-KIND_QUERY = "query"
-KIND_REPLY = "reply"
-KIND_PUBLICATION = "publication"
 
 
 def _floats(v: Any) -> bool:
@@ -204,17 +200,19 @@ class Stop(Message):
 class Report(Message):
     """Agent -> orchestrator, the answer to every command.
 
-    ``events``: [t_ns, condition, ||p||, ||e||, ||eps||, next_ns, T1, T2] (next_ns, T1, T2 are -1
-    for monitored rules); ``messages``: [t_ns, sender, receiver, kind, bytes] for every message
-    this agent's action put on the wire; ``telemetry``: [t_ns, x, x_hat, z, p_held, eps] on the
-    recording grid; ``next_ns``: the agent's next instant (-1 when it has none).
+    ``events``, ``messages``, ``telemetry``: the wire forms (`to_wire`) of the agent's
+    `agent.records.EventRecord`, `MessageRecord` (every message its action put on the wire) and
+    `Sample` (its grid samples) since its last report; ``next_ns``: its next instant (-1 when it
+    has none); ``error``: why the command failed, and ``culprit`` the agent at fault then (a
+    neighbour that did not answer; -1: the reporting agent itself).
     """
 
     TAG: ClassVar[int] = 20
-    SPEC: ClassVar[tuple[str, ...]] = ("str", "int", "opt_str", "int", "list", "list", "list")
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "int", "opt_str", "int", "int", "list", "list", "list")
     run: str
     agent: int
     error: str | None
+    culprit: int
     next_ns: int
     events: list
     messages: list

@@ -2,7 +2,7 @@
 first, triggers, settling times, final formation error, minimum inter-event time.
 
 `compare_tallies` works on tallies objects (`count --json`, `RunResult.tallies()`), so
-``run --strategy both`` prints the same table as ``compare ET.mcap ST.mcap`` without reading
+``run --rule both`` prints the same table as ``compare ET.mcap ST.mcap`` without reading
 the logs back.
 """
 
@@ -19,11 +19,16 @@ def saving_pct(base: float, other: float) -> float | None:
     return 100.0 * (1.0 - other / base) if base else None
 
 
+def _rule(t: dict[str, Any]) -> Any:
+    """The rule of a tallies object (``strategy`` in those of older logs)."""
+    return t.get("rule", t.get("strategy"))
+
+
 def compare_tallies(a: dict[str, Any], b: dict[str, Any], labels: tuple[str, str] | None = None,
                     logs: tuple[str | None, str | None] = (None, None)) -> dict[str, Any]:
     """The comparison of run ``b`` against the baseline ``a`` (both tallies objects)."""
     if labels is None:
-        la, lb = str(a.get("strategy")), str(b.get("strategy"))
+        la, lb = str(_rule(a)), str(_rule(b))
         if la == lb:
             la, lb = f"{la} (A)", f"{lb} (B)"
         labels = (la, lb)
@@ -45,8 +50,8 @@ def compare_tallies(a: dict[str, Any], b: dict[str, Any], labels: tuple[str, str
     ta, tb = a["totals"], b["totals"]
     sa, sb = a.get("settling") or {}, b.get("settling") or {}
     return {
-        "runs": [{"label": labels[0], "strategy": a.get("strategy"), "log": logs[0], "horizon": a.get("horizon")},
-                 {"label": labels[1], "strategy": b.get("strategy"), "log": logs[1], "horizon": b.get("horizon")}],
+        "runs": [{"label": labels[0], "rule": _rule(a), "log": logs[0], "horizon": a.get("horizon")},
+                 {"label": labels[1], "rule": _rule(b), "log": logs[1], "horizon": b.get("horizon")}],
         "agents": agents,
         "totals": {
             "messages": [ta["messages"], tb["messages"]],
@@ -65,7 +70,7 @@ def compare_tallies(a: dict[str, Any], b: dict[str, Any], labels: tuple[str, str
 
 
 def _scenario_differences(ma: dict, mb: dict) -> list[str]:
-    """Top-level scenario sections that differ between two logs (the strategy aside)."""
+    """Top-level scenario sections that differ between two logs (the rule aside)."""
     sa, sb = ma.get("scenario"), mb.get("scenario")
     if not isinstance(sa, dict) or not isinstance(sb, dict):
         return []
@@ -73,8 +78,8 @@ def _scenario_differences(ma: dict, mb: dict) -> list[str]:
     for k in sorted(set(sa) | set(sb)):
         va, vb = sa.get(k), sb.get(k)
         if k == "run" and isinstance(va, dict) and isinstance(vb, dict):
-            va = {x: y for x, y in va.items() if x != "strategy"}
-            vb = {x: y for x, y in vb.items() if x != "strategy"}
+            va = {x: y for x, y in va.items() if x not in ("rule", "strategy")}
+            vb = {x: y for x, y in vb.items() if x not in ("rule", "strategy")}
         if va != vb:
             out.append(k)
     return out
@@ -87,7 +92,7 @@ def compare(path_a: str | Path, path_b: str | Path) -> dict[str, Any]:
     la, lb = open_log(path_a), open_log(path_b)
     ta, tb = tallies(la), tallies(lb)
     labels = None
-    if ta.get("strategy") == tb.get("strategy"):
+    if _rule(ta) == _rule(tb):
         labels = (Path(path_a).stem, Path(path_b).stem)
         if labels[0] == labels[1]:
             labels = (str(path_a), str(path_b))

@@ -14,13 +14,11 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import struct
-import sys
-from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any, Iterator
 
-import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
@@ -28,17 +26,23 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
+from agent.records import NS, Record, from_log, parse_topic
+from agent.records import topic as agent_topic
+
 from .errors import LogError
 from .recorder import PROFILE
+from .tallies import Tally
 
 MAGIC = b"\x89MCAP0\r\n"
-NS = 1_000_000_000
 #: What can go wrong while decoding a damaged file, besides our own LogError.
 _READ_ERRORS = (McapError, EOFError, ValueError, KeyError, struct.error, OSError, RuntimeError)
 
 
+log = logging.getLogger(__name__)
+
+
 def _warn(msg: str) -> None:
-    print(f"warning: {msg}", file=sys.stderr)
+    log.warning(msg)
 
 
 class Log:
@@ -178,6 +182,16 @@ class Log:
             except ValueError as exc:
                 raise LogError(f"{self.path}: a record on {topic} at {t} ns is not JSON: {exc}") from None
 
+    def typed_records(self, topics: list[str] | None = None, start_ns: int | None = None,
+                      end_ns: int | None = None) -> Iterator[Record]:
+        """The records as `agent.records` objects, in log-time order."""
+        for name, t, obj in self.records(topics, start_ns, end_ns):
+            try:
+                yield from_log(name, obj)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise LogError(f"{self.path}: the record on {name} at {t} ns is not a record of "
+                               f"this tool: {type(exc).__name__}: {exc}") from None
+
     def _stream(self, f, *, chunks: bool) -> Iterator[Any]:
         """The records of the data section, read one by one from the start (no summary needed).
 
@@ -243,12 +257,8 @@ def n_agents(log: Log) -> int:
             return int(sc["graph"]["n"])
         except (KeyError, TypeError, ValueError):
             pass
-    ids = set()
-    counts = log.channel_counts() or {}
-    for topic in counts:
-        if topic.startswith("/agent_"):
-            ids.add(int(topic.split("/")[1][len("agent_"):]))
-    return max(ids) if ids else 0
+    ids = {parse_topic(name)[0] for name in (log.channel_counts() or {})} - {None}
+    return max(ids) if ids else 0  # type: ignore[type-var]
 
 
 # ---------------------------------------------------------------------- tallies
@@ -281,10 +291,10 @@ def _disagreement(t: dict, counts: dict[str, int] | None) -> str | None:
     try:
         for a in t["agents"]:
             i = a["id"]
-            sent = counts.get(f"/agent_{i}/message", 0)
+            sent = counts.get(agent_topic(i, "message"), 0)
             if sent != a["messages"]["sent"]:
                 return f"agent {i}: {sent} message records, tallies say {a['messages']['sent']} sent"
-            events = counts.get(f"/agent_{i}/event", 0)
+            events = counts.get(agent_topic(i, "event"), 0)
             if events and events != a["triggers"]["total"] + 1:
                 return (f"agent {i}: {events} event records, tallies say {a['triggers']['total']} "
                         "triggers plus the initial sample")
@@ -294,75 +304,27 @@ def _disagreement(t: dict, counts: dict[str, int] | None) -> str | None:
 
 
 def scan_tallies(path: str | Path | Log) -> dict[str, Any]:
-    """Counts by reading every record (the fallback of `tallies`), in the same shape.
+    """Counts by reading every record (the fallback of `tallies`): the same `Tally` a run feeds.
 
     Settling times come from the ``/formation`` records, as the run computes them.
     """
-    from .metrics import settling_report
-
     log = open_log(path)
     meta = log.metadata()
     run = meta.get("run") or {}
-    conditions = list(run.get("conditions") or [])
-    triggers: dict[int, Counter] = defaultdict(Counter)
-    sent: dict[int, Counter] = defaultdict(Counter)
-    recv: dict[int, Counter] = defaultdict(Counter)
-    bsent: Counter = Counter()
-    brecv: Counter = Counter()
-    agents: set[int] = set(range(1, n_agents(log) + 1))
-    times: dict[int, list[int]] = defaultdict(list)
-    tD: list[float] = []
-    D: list[float] = []
-    last = 0
-    for topic, t_ns, rec in log.records():
-        last = max(last, t_ns)
-        if topic.endswith("/event"):
-            a = rec["agent"]
-            agents.add(a)
-            times[a].append(rec["t_ns"])
-            if rec["condition"] != "init":
-                triggers[a][rec["condition"]] += 1
-        elif topic.endswith("/message"):
-            s, d = rec["sender"], rec["receiver"]
-            agents.update((s, d))
-            sent[s][rec["kind"]] += 1
-            recv[d][rec["kind"]] += 1
-            bsent[s] += rec["bytes"]
-            brecv[d] += rec["bytes"]
-        elif topic == "/formation":
-            tD.append(rec["t"])
-            D.append(rec["D"])
-    rows = []
-    for a in sorted(agents):
-        by_cond = {c: int(triggers[a].get(c, 0)) for c in conditions}
-        for c, k in sorted(triggers[a].items()):
-            by_cond.setdefault(c, int(k))
-        gaps = np.diff(np.array(times[a], dtype=np.int64)) if len(times[a]) > 1 else None
-        rows.append({
-            "id": a,
-            "triggers": {"total": sum(by_cond.values()), "by_condition": by_cond},
-            "messages": {"sent": sum(sent[a].values()), "received": sum(recv[a].values()),
-                         "bytes_sent": bsent[a], "bytes_received": brecv[a],
-                         "sent_by_kind": dict(sorted(sent[a].items())),
-                         "received_by_kind": dict(sorted(recv[a].items()))},
-            "inter_event": {"mean_s": float(gaps.mean() / NS) if gaps is not None else None,
-                            "min_s": float(gaps.min() / NS) if gaps is not None else None},
-        })
-    mins = [r["inter_event"]["min_s"] for r in rows if r["inter_event"]["min_s"] is not None]
+    tally = Tally(n_agents(log), run.get("conditions") or [])
+    for rec in log.typed_records():
+        tally.add(rec)
     horizon = None
     sc = meta.get("scenario")
     if isinstance(sc, dict):
         horizon = (sc.get("run") or {}).get("horizon")
-    return {
-        "strategy": run.get("strategy"),
-        "conditions": conditions,
-        "agents": rows,
-        "totals": {"triggers": sum(r["triggers"]["total"] for r in rows),
-                   "messages": sum(r["messages"]["sent"] for r in rows),
-                   "bytes": sum(r["messages"]["bytes_sent"] for r in rows)},
-        "settling": settling_report(np.array(tD), np.array(D)),
-        "min_inter_event_s": min(mins) if mins else None,
-        "horizon": horizon,
-        "scanned": True,
-        "virtual_time_reached_s": last / NS,
-    }
+    return {**tally.result(run_rule(run), horizon), "scanned": True,
+            "virtual_time_reached_s": tally.last_ns / NS}
+
+
+def run_rule(run: Any) -> str | None:
+    """The rule a log's ``run`` metadata names (``strategy`` in logs of older versions)."""
+    if not isinstance(run, dict):
+        return None
+    r = run.get("rule", run.get("strategy"))
+    return str(r) if r is not None else None

@@ -23,9 +23,10 @@ from typing import Sequence
 
 import numpy as np
 
-from .logread import Log, n_agents, open_log
+from agent.records import NS, parse_topic
 
-NS = 1_000_000_000
+from .logread import Log, n_agents, open_log, run_rule
+
 DPI = 100
 FIGURES: dict[str, tuple[float, float]] = {
     "formation_error": (12.0, 9.0),
@@ -50,7 +51,7 @@ class RunData:
 
     label: str
     path: Path
-    strategy: str | None
+    rule: str | None
     horizon: float
     n: int
     conditions: list[str]
@@ -84,17 +85,18 @@ def load(path: str | Path | Log, label: str | None = None) -> RunData:
     sent: dict[int, list[int]] = {i: [] for i in range(1, n + 1)}
     tD: list[float] = []
     D: list[float] = []
-    for topic, t_ns, data in log.raw_records():
-        if topic.endswith("/message"):  # the sender is the channel's agent; no need to decode
-            sent[int(topic.split("/")[1][6:])].append(t_ns)
+    for name, t_ns, data in log.raw_records():
+        agent, chan = parse_topic(name)
+        if chan == "message":  # the sender is the channel's agent; no need to decode
+            sent[agent].append(t_ns)
             continue
         rec = json.loads(data)
-        if topic.endswith("/state"):
+        if chan == "state":
             states[rec["agent"]].append(rec)
-        elif topic.endswith("/event"):
+        elif chan == "event":
             ev_t[rec["agent"]].append(rec["t_ns"])
             ev_c[rec["agent"]].append(rec["condition"])
-        elif topic == "/formation":
+        elif chan == "formation":
             tD.append(rec["t"])
             D.append(rec["D"])
     T = min(len(s) for s in states.values())
@@ -108,10 +110,10 @@ def load(path: str | Path | Log, label: str | None = None) -> RunData:
 
     sc = meta.get("scenario") or {}
     horizon = float((sc.get("run") or {}).get("horizon") or t[-1])
-    strategy = run.get("strategy")
+    rule = run_rule(run)
     Darr = np.array(D[:T])
     return RunData(
-        label=label or str(strategy or log.path.stem), path=log.path, strategy=strategy,
+        label=label or str(rule or log.path.stem), path=log.path, rule=rule,
         horizon=horizon, n=n, conditions=list(run.get("conditions") or []), t=t,
         x=stack("x"), x_hat=stack("x_hat"), z=stack("z"), e_norm=stack("e_norm"), D=Darr,
         events={i: (np.array(ev_t[i], dtype=np.int64) / NS, np.array(ev_c[i], dtype=object))

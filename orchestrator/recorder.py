@@ -22,6 +22,10 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
+from agent.records import (AGENT_CHANNELS, TOPIC_ERROR, TOPIC_FORMATION, ErrorRecord, EventRecord,
+                           MESSAGE_KINDS, FormationRecord, MessageRecord, StateRecord, dumps,
+                           topic)
+
 NUM = {"type": "number"}
 INT = {"type": "integer"}
 VEC = {"type": "array", "items": {"type": "number"}}
@@ -32,7 +36,7 @@ SCHEMAS: dict[str, dict] = {
         "description": "One payload that crossed from one agent to another.",
         "type": "object",
         "properties": {"t": NUM, "t_ns": INT, "sender": INT, "receiver": INT,
-                       "kind": {"type": "string", "enum": ["query", "reply", "publication"]},
+                       "kind": {"type": "string", "enum": list(MESSAGE_KINDS)},
                        "bytes": INT},
         "required": ["t", "t_ns", "sender", "receiver", "kind", "bytes"],
         "additionalProperties": False,
@@ -83,12 +87,9 @@ SCHEMAS: dict[str, dict] = {
 
 PROFILE = "formation-cosim"
 
-
-_ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode  # built once, not per record
-
-
-def _dumps(obj: Any) -> bytes:
-    return _ENCODE(obj).encode()
+#: The schema of each channel (`agent.records` names the topics and encodes the records).
+_CHANNEL_SCHEMA = {"message": "formation_cosim.Message", "event": "formation_cosim.Event",
+                   "state": "formation_cosim.State"}
 
 
 class Recorder:
@@ -100,50 +101,48 @@ class Recorder:
         self._f = open(self.path, "wb")
         self._w = Writer(self._f, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library="formation-cosim")
-        self._schema = {name: self._w.register_schema(name, "jsonschema", _dumps(s))
+        self._schema = {name: self._w.register_schema(name, "jsonschema", dumps(s))
                         for name, s in SCHEMAS.items()}
         self._chan: dict[str, int] = {}
         for i in range(1, n_agents + 1):
-            self._channel(f"/agent_{i}/message", "formation_cosim.Message")
-            self._channel(f"/agent_{i}/event", "formation_cosim.Event")
-            self._channel(f"/agent_{i}/state", "formation_cosim.State")
-        self._channel("/formation", "formation_cosim.Formation")
-        self._channel("/run/error", "formation_cosim.Error")
+            for chan in AGENT_CHANNELS:
+                self._channel(topic(i, chan), _CHANNEL_SCHEMA[chan])
+        self._channel(TOPIC_FORMATION, "formation_cosim.Formation")
+        self._channel(TOPIC_ERROR, "formation_cosim.Error")
+        # per-agent channel ids, looked up once (the hot path writes every message of a run)
+        self._msg = {i: self._chan[topic(i, "message")] for i in range(1, n_agents + 1)}
+        self._evt = {i: self._chan[topic(i, "event")] for i in range(1, n_agents + 1)}
+        self._st = {i: self._chan[topic(i, "state")] for i in range(1, n_agents + 1)}
         for name, value in metadata.items():
             self.metadata(name, value)
         self.finished = False
 
-    def _channel(self, topic: str, schema: str) -> int:
-        cid = self._w.register_channel(topic, "json", self._schema[schema])
-        self._chan[topic] = cid
+    def _channel(self, name: str, schema: str) -> int:
+        cid = self._w.register_channel(name, "json", self._schema[schema])
+        self._chan[name] = cid
         return cid
 
     def metadata(self, name: str, value: Any) -> None:
         """A metadata record ``name`` holding ``{"json": <value as JSON>}``."""
         self._w.add_metadata(name, {"json": json.dumps(value, allow_nan=False, sort_keys=True)})
 
-    def _put(self, topic: str, t_ns: int, obj: dict) -> None:
-        self._w.add_message(self._chan[topic], log_time=t_ns, data=_dumps(obj), publish_time=t_ns)
+    def _put(self, cid: int, t_ns: int, data: bytes) -> None:
+        self._w.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns)
 
-    def message(self, t_ns: int, sender: int, receiver: int, kind: str, nbytes: int) -> None:
-        # The hot path (every message of a run): formatted directly, the same JSON that
-        # json.dumps gives for {"t", "t_ns", "sender", "receiver", "kind", "bytes"}.
-        data = (f'{{"t":{t_ns / 1e9!r},"t_ns":{t_ns},"sender":{sender},"receiver":{receiver},'
-                f'"kind":"{kind}","bytes":{nbytes}}}').encode()
-        self._w.add_message(self._chan[f"/agent_{sender}/message"], log_time=t_ns, data=data,
-                            publish_time=t_ns)
+    def message(self, m: MessageRecord) -> None:
+        self._put(self._msg[m.sender], m.t_ns, m.json_bytes())
 
-    def event(self, agent: int, ev: dict) -> None:
-        self._put(f"/agent_{agent}/event", ev["t_ns"], ev)
+    def event(self, ev: EventRecord) -> None:
+        self._put(self._evt[ev.agent], ev.t_ns, dumps(ev.to_json()))
 
-    def state(self, agent: int, st: dict) -> None:
-        self._put(f"/agent_{agent}/state", st["t_ns"], st)
+    def state(self, st: StateRecord) -> None:
+        self._put(self._st[st.agent], st.t_ns, dumps(st.to_json()))
 
-    def formation(self, t_ns: int, D: float) -> None:
-        self._put("/formation", t_ns, {"t": t_ns / 1e9, "t_ns": t_ns, "D": D})
+    def formation(self, f: FormationRecord) -> None:
+        self._put(self._chan[TOPIC_FORMATION], f.t_ns, dumps(f.to_json()))
 
-    def error(self, t_ns: int, agent: int | None, message: str) -> None:
-        self._put("/run/error", t_ns, {"t": t_ns / 1e9, "t_ns": t_ns, "agent": agent, "message": message})
+    def error(self, e: ErrorRecord) -> None:
+        self._put(self._chan[TOPIC_ERROR], e.t_ns, dumps(e.to_json()))
 
     def finish(self, final_metadata: dict[str, Any] | None = None) -> None:
         """Write the closing metadata and the summary (channel statistics, indexes), close the file."""

@@ -16,11 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
-from .errors import LogError, RunError
-from .logread import Log, open_log
+from agent.records import (COND_INIT, MESSAGE_KINDS, NS, TOPIC_FORMATION, EventRecord,
+                           MessageRecord, Record, agent_topics, parse_topic)
 
-NS = 1_000_000_000
-MESSAGE_KINDS = ("query", "reply", "publication")
+from .errors import LogError, RunError
+from .logread import Log, open_log, run_rule
+
 #: What --kind accepts: the message kinds, events, and the telemetry channels.
 KINDS = MESSAGE_KINDS + ("event", "state", "formation")
 #: What the timeline shows unless told otherwise (agent communication and events).
@@ -53,25 +54,20 @@ def parse_kinds(spec: Iterable[str] | None, default: tuple[str, ...] = DEFAULT_K
 def _topics(kinds: tuple[str, ...], agents: set[int] | None, n: int) -> list[str]:
     """The channels that can hold records of these kinds (messages of agent i are on agent i's
     channel, but a filtered agent also receives: every message channel is read then)."""
-    topics: list[str] = []
-    ids = range(1, n + 1)
+    names: list[str] = []
     if any(k in MESSAGE_KINDS for k in kinds):
-        topics += [f"/agent_{i}/message" for i in ids]
-    if "event" in kinds:
-        topics += [f"/agent_{i}/event" for i in ids if agents is None or i in agents]
-    if "state" in kinds:
-        topics += [f"/agent_{i}/state" for i in ids if agents is None or i in agents]
+        names += agent_topics(n, ("message",))
+    for chan in ("event", "state"):
+        if chan in kinds:
+            names += agent_topics(n, (chan,), agents)
     if "formation" in kinds:
-        topics.append("/formation")
-    return topics
+        names.append(TOPIC_FORMATION)
+    return names
 
 
-def _kind_of(topic: str, rec: dict) -> str:
-    if topic.endswith("/message"):
-        return rec["kind"]
-    if topic == "/formation":
-        return "formation"
-    return topic.rsplit("/", 1)[1]
+def _kind_of(name: str, rec: dict) -> str:
+    chan = parse_topic(name)[1]
+    return rec["kind"] if chan == "message" else chan
 
 
 def selected(log: Log, *, t_from: float | None = None, t_to: float | None = None,
@@ -95,10 +91,11 @@ def selected(log: Log, *, t_from: float | None = None, t_to: float | None = None
         if _kind_of(topic, rec) not in kinds:
             continue
         if ag is not None:
-            if topic.endswith("/message"):
+            chan = parse_topic(topic)[1]
+            if chan == "message":
                 if rec["sender"] not in ag and rec["receiver"] not in ag:
                     continue
-            elif topic != "/formation" and rec.get("agent") not in ag:
+            elif chan != "formation" and rec.get("agent") not in ag:
                 continue
         yield topic, t_ns, (data if raw else rec)
 
@@ -118,12 +115,13 @@ HEADER = f"{'t (s)':>12}  {'agent':>7}  {'kind':<11}  detail"
 def format_record(topic: str, t_ns: int, rec: dict) -> str:
     """One line of the timeline: time (s, to the ns), who, what, and the figures of the record."""
     t = f"{t_ns / NS:12.9f}"
-    if topic.endswith("/message"):
+    chan = parse_topic(topic)[1]
+    if chan == "message":
         who = f"{rec['sender']}->{rec['receiver']}"
         return f"{t}  {who:>7}  {rec['kind']:<11}  {rec['bytes']} B"
-    if topic.endswith("/event"):
+    if chan == "event":
         cond = rec["condition"]
-        what = "initial sample" if cond == "init" else f"trigger ({cond})"
+        what = "initial sample" if cond == COND_INIT else f"trigger ({cond})"
         extra = ""
         if rec.get("next_t") is not None:
             extra = f"  next {rec['next_t']:.9f} s"
@@ -131,11 +129,11 @@ def format_record(topic: str, t_ns: int, rec: dict) -> str:
                 extra += f" (T1 {_g(rec['T1'])} s, T2 {_g(rec['T2'])} s)"
         return (f"{t}  {rec['agent']:>7}  {'event':<11}  {what:<16} ||p|| {_g(rec['p_norm'])}  "
                 f"||e|| {_g(rec['e_norm'])}  ||eps|| {_g(rec['eps_norm'])}{extra}")
-    if topic.endswith("/state"):
+    if chan == "state":
         z = ", ".join(f"{v:.4g}" for v in rec["z"])
         return (f"{t}  {rec['agent']:>7}  {'state':<11}  z [{z}]  ||p|| {_g(rec['p_norm'])}  "
                 f"||e|| {_g(rec['e_norm'])}")
-    if topic == "/formation":
+    if chan == "formation":
         return f"{t}  {'-':>7}  {'formation':<11}  D {_g(rec['D'])}"
     return f"{t}  {'-':>7}  {topic:<11}  {rec}"
 
@@ -255,19 +253,19 @@ class CheckResult:
         return f"replay --check: {path} is not reproduced: {self.difference}"
 
 
-def _event_key(rec: dict) -> tuple:
-    return (rec["t_ns"], rec["agent"], rec["condition"])
+def _event_key(ev: EventRecord) -> tuple:
+    return (ev.t_ns, ev.agent, ev.condition)
 
 
-def _message_key(rec: dict) -> tuple:
-    return (rec["t_ns"], rec["sender"], rec["receiver"], rec["kind"], rec["bytes"])
+def _message_key(m: MessageRecord) -> tuple:
+    return (m.t_ns, m.sender, m.receiver, m.kind, m.nbytes)
 
 
 def _describe_event(k: tuple | None) -> str:
     if k is None:
         return "nothing"
     t, a, c = k
-    what = "the initial sample" if c == "init" else f"a trigger under ({c})"
+    what = "the initial sample" if c == COND_INIT else f"a trigger under ({c})"
     return f"agent {a}: {what} at t = {t / NS:.9f} s ({t} ns)"
 
 
@@ -288,12 +286,12 @@ def _first_difference(rec: list[tuple], rerun: list[tuple], complete: bool) -> i
     return None
 
 
-def _split(records: Iterable[tuple[str, int, dict]]) -> tuple[list[tuple], list[tuple]]:
+def _split(records: Iterable[Record]) -> tuple[list[tuple], list[tuple]]:
     events, messages = [], []
-    for topic, _t, r in records:
-        if topic.endswith("/event"):
+    for r in records:
+        if type(r) is EventRecord:
             events.append(_event_key(r))
-        elif topic.endswith("/message"):
+        elif type(r) is MessageRecord:
             messages.append(_message_key(r))
     return events, messages
 
@@ -313,21 +311,22 @@ def check(path: str | Path | Log, *, progress: bool = False) -> CheckResult:
     meta = log.metadata()
     sc_data = log.require("scenario")
     run = log.require("run")
-    rule = run.get("strategy") if isinstance(run, dict) else None
+    rule = run_rule(run)
     if not rule:
-        raise LogError(f"{log.path}: the 'run' metadata names no strategy")
+        raise LogError(f"{log.path}: the 'run' metadata names no rule")
     sc = scenario_from_dict(sc_data, source=f"{log.path} (scenario metadata)")
     info = meta.get("run_info") or {}
     complete = log.finished and bool(info.get("completed", True))
-    recorded_e, recorded_m = _split(log.records(
-        [f"/agent_{i}/{w}" for i in range(1, sc.n_agents + 1) for w in ("event", "message")]))
+    wanted = agent_topics(sc.n_agents, ("event", "message"))
+    recorded_e, recorded_m = _split(log.typed_records(wanted))
     with tempfile.TemporaryDirectory(prefix="cosim-check-") as tmp:
         out = Path(tmp) / "rerun.mcap"
         # the recorded run id: it is inside every payload, so its length sets the message sizes
-        res = simulation.run(sc, design(sc), rule, transport="inprocess", path=out, progress=progress,
-                             run_id=str(info["run_id"]) if info.get("run_id") else None)
-        rerun_e, rerun_m = _split(open_log(out).records(
-            [f"/agent_{i}/{w}" for i in range(1, sc.n_agents + 1) for w in ("event", "message")]))
+        swarm = simulation.make_swarm("inprocess", sc.n_agents,
+                                      str(info["run_id"]) if info.get("run_id") else None)
+        res = simulation.run(sc, design(sc), rule, swarm,
+                             simulation.RunOptions(path=out, progress=progress))
+        rerun_e, rerun_m = _split(open_log(out).typed_records(wanted))
     if not complete and recorded_e:  # the re-run goes to the horizon; compare the recorded span
         end = max(recorded_e[-1][0], recorded_m[-1][0] if recorded_m else 0)
         rerun_e = [k for k in rerun_e if k[0] <= end]

@@ -25,7 +25,7 @@ def tally_table(t: dict[str, Any], title: str | None = None) -> str:
                  + [len(str(a["messages"].get("bytes_received", 0))) for a in agents] + [5])
     w = widest + 1
     head = f"{'agent':<{L}}" + "".join(f"{i:>{w}}" for i in ids) + f"{'total':>{w + 2}}"
-    lines = [title or f"strategy {t.get('strategy')}", head]
+    lines = [title or f"rule {t.get('rule', t.get('strategy'))}", head]
 
     def row(label: str, vals: list[int]) -> str:
         return f"{label:<{L}}" + "".join(f"{v:>{w}}" for v in vals) + f"{sum(vals):>{w + 2}}"
@@ -63,8 +63,8 @@ def tally_table(t: dict[str, Any], title: str | None = None) -> str:
 def run_summary(result: Any) -> str:
     """Tables and figures of one finished run (`simulation.RunResult`)."""
     s = result.settling
-    t = result.tallies()
-    lines = [tally_table(t, f"== {result.strategy} over {result.transport}: {result.path}"),
+    t = result.tallies
+    lines = [tally_table(t, f"== {result.rule} over {result.transport}: {result.path}"),
              f"formation error D(t) = max ||z_i - z_j||: D(0) = {s.get('D0', float('nan')):.4g}, "
              f"peak {s.get('D_peak', float('nan')):.4g} at {s.get('t_peak', float('nan')):.3f} s, "
              f"final {s.get('D_final', float('nan')):.3g}",

@@ -1,49 +1,52 @@
-"""The virtual clock: one run of one rule on one scenario, over a swarm, recorded to MCAP.
+"""One run of one rule on one scenario, over a swarm, recorded to MCAP.
 
-Virtual time is integer nanoseconds. Scheduled rules (self-triggered): a queue ordered by
-(time, agent id); all agents due at the same instant first sample, then schedule (DESIGN.md,
-"Same instant"); a grant is never earlier than one already made. Monitored rules
-(event-triggered): the checks of a monitoring period, run by the agents in windows.
-Nothing here reads wall-clock time except to report how long the run took.
+The virtual clock (`orchestrator.clock.Clock`) orders what is due. Scheduled rules
+(self-triggered): each agent's next instant is an item of the clock; all agents due at the same
+instant first sample, then schedule (docs/paper.md, "Same instant"). Monitored rules
+(event-triggered): windows of monitoring checks, each window an item of the clock, run by the
+agents on their own. Nothing here reads wall-clock time except to report how long the run took.
 """
 
 from __future__ import annotations
 
-import heapq
+import logging
 import math
 import queue
 import sys
 import threading
 import time
-from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from agent import trace, wire
+from agent import rules, trace, wire
 from agent.config import AgentConfig
-from agent.rules import get_rule
-from agent.triggering import COND_INIT
+from agent.records import (NS, ErrorRecord, EventRecord, FormationRecord, MessageRecord, Sample,
+                           StateRecord)
 
+from .clock import Clock, to_ns
 from .errors import RunError
-from .metrics import formation_spread, settling_report
+from .metrics import formation_spread
 from .recorder import Recorder
 from .swarm import InProcessSwarm, Swarm, ZenohSwarm
+from .tallies import Tally
 
-NS = 1_000_000_000
+log = logging.getLogger(__name__)
+
 #: Virtual time covered by one monitoring window command (the agents run its checks on their own).
 WINDOW_S = 0.01
 
-
-def to_ns(seconds: float) -> int:
-    return int(round(seconds * NS))
+__all__ = ["RunOptions", "RunResult", "build_configs", "log_path", "make_swarm", "run", "to_ns"]
 
 
 def build_configs(scenario: Any, design: Any, rule: str, run: str) -> list[AgentConfig]:
-    """Every agent's configuration from the resolved scenario and its design."""
-    get_rule(rule)  # fail early on an unknown rule
+    """Every agent's configuration from the resolved scenario and its design; the rule's
+    parameters are the scenario's ``[rule]`` table, checked and completed by the rule."""
+    rules.load_plugins()
+    resolve = getattr(rules, "resolve_params", None)  # TEMP until the rules package lands
+    params = resolve(rule, getattr(scenario, "rule_params", {}) or {}) if resolve else {}
     cfgs = []
     for i in range(1, scenario.n_agents + 1):
         cfgs.append(AgentConfig(
@@ -56,124 +59,84 @@ def build_configs(scenario: Any, design: Any, rule: str, run: str) -> list[Agent
             formation=tuple(scenario.formation.h), x0=scenario.x0[i - 1], xhat0=scenario.xhat0[i - 1],
             rule=rule, reading_14=scenario.reading_14, horizon_ns=to_ns(scenario.horizon),
             monitor_ns=to_ns(scenario.monitor_period), record_ns=to_ns(scenario.record_period),
-            rule_params={},
+            rule_params=dict(params),
         ))
     return cfgs
 
 
-@dataclass
-class AgentTally:
-    """Counts for one agent, built from the reports as the run goes."""
+@dataclass(frozen=True)
+class RunOptions:
+    """How a run is recorded and watched (where the agents live is the swarm's business).
 
-    id: int
-    triggers: Counter = field(default_factory=Counter)
-    sent: Counter = field(default_factory=Counter)
-    received: Counter = field(default_factory=Counter)
-    bytes_sent: int = 0
-    bytes_received: int = 0
-    sample_times: list[int] = field(default_factory=list)
+    ``path``: the MCAP file (default: `log_path` in ``out_dir``); ``progress``: a progress bar
+    on stderr (default: when stderr is a terminal); ``on_start``: called with the swarm once
+    every agent is up (tests use it to disturb a run).
+    """
 
-    def to_json(self, conditions: tuple[str, ...]) -> dict:
-        gaps = np.diff(np.array(self.sample_times, dtype=np.int64)) if len(self.sample_times) > 1 else None
-        by_cond = {c: int(self.triggers.get(c, 0)) for c in conditions}
-        for c, k in self.triggers.items():
-            if c not in by_cond and c != COND_INIT:
-                by_cond[c] = int(k)
-        return {
-            "id": self.id,
-            "triggers": {"total": sum(by_cond.values()), "by_condition": by_cond},
-            "messages": {
-                "sent": int(sum(self.sent.values())), "received": int(sum(self.received.values())),
-                "bytes_sent": self.bytes_sent, "bytes_received": self.bytes_received,
-                "sent_by_kind": dict(sorted(self.sent.items())),
-                "received_by_kind": dict(sorted(self.received.items())),
-            },
-            "inter_event": {
-                "mean_s": float(gaps.mean() / NS) if gaps is not None else None,
-                "min_s": float(gaps.min() / NS) if gaps is not None else None,
-            },
-        }
+    path: str | Path | None = None
+    out_dir: str | Path = "logs"
+    progress: bool | None = None
+    on_start: Callable[[Swarm], None] | None = None
 
 
-class _Telemetry:
-    """Assembles the agents' grid samples; writes a grid instant once every agent delivered it."""
+@dataclass(frozen=True)
+class ZenohOptions:
+    """How `make_swarm` starts agent processes (see `ZenohSwarm`)."""
 
-    def __init__(self, n_agents: int, neighbours: dict[int, tuple[tuple[int, float], ...]],
-                 recorder: Recorder) -> None:
-        self.n = n_agents
-        self.nbrs = neighbours
-        self.rec = recorder
-        self.pending: dict[int, dict[int, list]] = {}
-        self.t: list[float] = []
-        self.D: list[float] = []
+    connect: str | None = None
+    listen: str | None = None
+    launcher: str = "fork"
+    timeout: float = 10.0
+    start_timeout: float = 60.0
 
-    def add(self, agent: int, samples: list) -> None:
-        for s in samples:
-            self.pending.setdefault(int(s[0]), {})[agent] = s
 
-    def flush(self) -> None:
-        for g in sorted(self.pending):
-            row = self.pending[g]
-            if len(row) < self.n:
-                break
-            del self.pending[g]
-            Z = np.array([row[i][3] for i in range(1, self.n + 1)])
-            for i in range(1, self.n + 1):
-                _, x, x_hat, z, p_held, eps = row[i]
-                p = np.zeros(Z.shape[1])
-                for j, w in self.nbrs[i]:
-                    p += w * (Z[j - 1] - Z[i - 1])
-                self.rec.state(i, {
-                    "t": g / NS, "t_ns": g, "agent": i, "x": x, "x_hat": x_hat, "z": z,
-                    "p_norm": float(np.linalg.norm(p)),
-                    "e_norm": float(np.linalg.norm(np.array(p_held) - p)),
-                    "eps_norm": float(np.linalg.norm(eps)),
-                })
-            D = formation_spread(Z)
-            self.rec.formation(g, D)
-            self.t.append(g / NS)
-            self.D.append(D)
+def make_swarm(transport: str, n_agents: int, run_id: str | None = None,
+               zenoh: ZenohOptions = ZenohOptions()) -> Swarm:
+    """A swarm for ``transport`` ("zenoh": agent processes; "inprocess": direct calls)."""
+    if transport == "zenoh":
+        return ZenohSwarm(n_agents, run=run_id, connect=zenoh.connect, listen=zenoh.listen,
+                          timeout=zenoh.timeout, start_timeout=zenoh.start_timeout,
+                          launcher=zenoh.launcher)
+    if transport == "inprocess":
+        return InProcessSwarm(run_id)
+    raise RunError(f"transport = {transport!r}: expected 'zenoh' or 'inprocess'")
 
 
 @dataclass(frozen=True)
 class RunResult:
-    """What a run produced: the log, the counts per agent, and the figures of the formation."""
+    """What a run produced: the log and its counts (``tallies``, what ``count --json`` prints)."""
 
-    strategy: str
+    rule: str
     transport: str
     path: Path
     run_id: str
-    conditions: tuple[str, ...]
-    agents: tuple[dict, ...]
-    settling: dict
+    tallies: dict = field(repr=False)
     wall_time_s: float
     horizon: float
 
     @property
+    def conditions(self) -> tuple[str, ...]:
+        return tuple(self.tallies["conditions"])
+
+    @property
+    def agents(self) -> list[dict]:
+        return self.tallies["agents"]
+
+    @property
+    def settling(self) -> dict:
+        return self.tallies["settling"]
+
+    @property
     def total_triggers(self) -> int:
-        return sum(a["triggers"]["total"] for a in self.agents)
+        return self.tallies["totals"]["triggers"]
 
     @property
     def total_messages(self) -> int:
-        return sum(a["messages"]["sent"] for a in self.agents)
+        return self.tallies["totals"]["messages"]
 
     @property
     def min_inter_event_s(self) -> float | None:
-        vals = [a["inter_event"]["min_s"] for a in self.agents if a["inter_event"]["min_s"] is not None]
-        return min(vals) if vals else None
-
-    def tallies(self) -> dict:
-        """The object `count --json` prints (DESIGN.md, "Command line")."""
-        return {
-            "strategy": self.strategy,
-            "conditions": list(self.conditions),
-            "agents": list(self.agents),
-            "totals": {"triggers": self.total_triggers, "messages": self.total_messages,
-                       "bytes": sum(a["messages"]["bytes_sent"] for a in self.agents)},
-            "settling": self.settling,
-            "min_inter_event_s": self.min_inter_event_s,
-            "horizon": self.horizon,
-        }
+        return self.tallies["min_inter_event_s"]
 
 
 def log_path(out_dir: str | Path, scenario: Any, rule: str) -> Path:
@@ -181,97 +144,104 @@ def log_path(out_dir: str | Path, scenario: Any, rule: str) -> Path:
     return Path(out_dir) / f"{scenario.name}_{rule}_{seed}.mcap"
 
 
-def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
-        out_dir: str | Path = "logs", path: str | Path | None = None, connect: str | None = None,
-        listen: str | None = None, launcher: str = "fork", run_id: str | None = None,
-        timeout: float = 10.0, start_timeout: float = 60.0, progress: bool | None = None,
-        on_swarm: Callable[[Swarm], None] | None = None) -> RunResult:
-    """Run ``rule`` ("st", "et", ...) on ``scenario`` and record it; returns the counts and figures.
+class _Books:
+    """Everything recorded of a run: the log and its tallies, fed from the agents' reports.
 
-    ``transport`` is "zenoh" (agent processes) or "inprocess". Over Zenoh, ``launcher`` says how
-    agents start ("fork", "exec", or "none": by hand, with ``run_id`` and the router endpoint,
-    ``listen`` for the embedded router or ``connect`` for yours). The MCAP file is finished, with
-    its summary and an error record, even when the run fails; the error is then re-raised.
+    Grid samples are assembled per instant; an instant is written once every agent delivered
+    it (p_i needs the neighbours' z there).
     """
-    rule_cls = get_rule(rule)
-    if transport == "zenoh":
-        swarm: Swarm = ZenohSwarm(scenario.n_agents, run=run_id, connect=connect, listen=listen,
-                                  timeout=timeout, start_timeout=start_timeout, launcher=launcher)
-    elif transport == "inprocess":
-        swarm = InProcessSwarm(run_id)
-    else:
-        raise RunError(f"transport must be 'zenoh' or 'inprocess'; got {transport!r}")
-    path = Path(path) if path is not None else log_path(out_dir, scenario, rule)
-    conditions = tuple(rule_cls.conditions)
-    rec = Recorder(path, scenario.n_agents, {
-        "scenario": scenario.to_dict(), "design": design.to_dict(),
-        "run": {"strategy": rule, "mode": rule_cls.mode, "conditions": list(conditions)},
-    })
-    tallies = {i: AgentTally(i) for i in range(1, scenario.n_agents + 1)}
-    nbrs = {i: tuple(scenario.graph.neighbours(i)) for i in tallies}
-    tele = _Telemetry(scenario.n_agents, nbrs, rec)
-    horizon_ns = to_ns(scenario.horizon)
-    if progress is None:
-        progress = sys.stderr.isatty()
-    bar = None
-    if progress:
-        from tqdm import tqdm
 
-        bar = tqdm(total=scenario.horizon, unit="s", desc=f"{rule} ({transport})", leave=False,
-                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} s virtual [{elapsed}<{remaining}]")
-    clock = {"t": 0}
+    def __init__(self, rec: Recorder, tally: Tally, nbrs: dict[int, tuple[tuple[int, float], ...]]) -> None:
+        self.rec = rec
+        self.tally = tally
+        self.nbrs = nbrs
+        self.n = len(nbrs)
+        self.pending: dict[int, dict[int, Sample]] = {}
 
-    def advance(t_ns: int) -> None:
-        if bar is not None and t_ns > clock["t"]:
-            bar.update((min(t_ns, horizon_ns) - clock["t"]) / NS)
-        clock["t"] = max(clock["t"], min(t_ns, horizon_ns))
-
-    def record(reports: dict[int, wire.Report]) -> None:
+    def __call__(self, reports: dict[int, wire.Report]) -> None:
+        rec, tally = self.rec, self.tally
         for i in sorted(reports):
             r = reports[i]
-            for ev in r.events:
-                t_ns, cond, n_p, n_e, n_eps, next_ns, details = ev
-                tallies[i].triggers[cond] += 1
-                tallies[i].sample_times.append(t_ns)
-                rec.event(i, {
-                    "t": t_ns / NS, "t_ns": t_ns, "agent": i, "condition": cond, "p_norm": n_p,
-                    "e_norm": n_e, "eps_norm": n_eps,
-                    "next_t": next_ns / NS if next_ns >= 0 else None,
-                    "T1": details.get("T1"), "T2": details.get("T2"), "details": details,
-                })
-            for t_ns, s, d, kind, nb in r.messages:
-                tallies[s].sent[kind] += 1
-                tallies[s].bytes_sent += nb
-                tallies[d].received[kind] += 1
-                tallies[d].bytes_received += nb
-                rec.message(t_ns, s, d, kind, nb)
-            tele.add(i, r.telemetry)
-        tele.flush()
+            for v in r.events:
+                ev = EventRecord.from_wire(i, v)
+                tally.event(ev)
+                rec.event(ev)
+            for v in r.messages:
+                m = MessageRecord.from_wire(v)
+                tally.message(m)
+                rec.message(m)
+            for v in r.telemetry:
+                s = Sample.from_wire(v)
+                self.pending.setdefault(s.t_ns, {})[i] = s
+        self._flush()
 
+    def _flush(self) -> None:
+        for g in sorted(self.pending):
+            row = self.pending[g]
+            if len(row) < self.n:
+                break
+            del self.pending[g]
+            Z = np.array([row[i].z for i in range(1, self.n + 1)])
+            for i in range(1, self.n + 1):
+                s = row[i]
+                p = np.zeros(Z.shape[1])
+                for j, w in self.nbrs[i]:
+                    p += w * (Z[j - 1] - Z[i - 1])
+                self.rec.state(StateRecord(
+                    g, i, s.x, s.x_hat, s.z, float(np.linalg.norm(p)),
+                    float(np.linalg.norm(np.array(s.p_held) - p)), float(np.linalg.norm(s.eps))))
+            f = FormationRecord(g, formation_spread(Z))
+            self.rec.formation(f)
+            self.tally.formation(f)
+
+
+def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
+        options: RunOptions = RunOptions()) -> RunResult:
+    """Run ``rule`` ("st", "et", ...) on ``scenario`` with the agents of ``swarm`` (not started
+    yet; `make_swarm` makes one) and record it; returns the counts and figures.
+
+    The MCAP file is finished, with its summary and an error record, even when the run fails;
+    the error is then re-raised (a `RunError` names the agent at fault in ``agent``).
+    """
+    rule_cls = rules.get_rule(rule)
+    path = Path(options.path) if options.path is not None else log_path(options.out_dir, scenario, rule)
+    conditions = tuple(rule_cls.conditions)
+    configs = build_configs(scenario, design, rule, swarm.run)
+    rec = Recorder(path, scenario.n_agents, {
+        "scenario": scenario.to_dict(), "design": design.to_dict(),
+        "run": {"rule": rule, "mode": rule_cls.mode, "conditions": list(conditions)},
+    })
+    tally = Tally(scenario.n_agents, conditions)
+    nbrs = {i: tuple(scenario.graph.neighbours(i)) for i in range(1, scenario.n_agents + 1)}
+    books = _Books(rec, tally, nbrs)
+    horizon_ns = to_ns(scenario.horizon)
+    progress = sys.stderr.isatty() if options.progress is None else options.progress
+    bar = _progress_bar(scenario.horizon, f"{rule} ({swarm.transport})") if progress else None
+    clock = Clock(horizon_ns, (lambda t: bar.update(t / NS - bar.n)) if bar is not None else None)
     # Over Zenoh the orchestrator mostly waits for agents: record on a second thread meanwhile.
-    absorb = _Absorber(record, threaded=transport == "zenoh")
+    absorb = _Absorber(books, threaded=swarm.transport == "zenoh")
     wall0 = time.perf_counter()
     error: BaseException | None = None
     try:
-        swarm.start(build_configs(scenario, design, rule, swarm.run))
-        if on_swarm is not None:
-            on_swarm(swarm)
+        swarm.start(configs)
+        if options.on_start is not None:
+            options.on_start(swarm)
         if rule_cls.mode == "scheduled":
-            _scheduled_loop(swarm, scenario, nbrs, horizon_ns, absorb, advance)
+            _scheduled_loop(swarm, clock, nbrs, absorb)
         else:
-            _monitored_loop(swarm, scenario, horizon_ns, absorb, advance)
-        absorb(swarm.command({i: wire.Finish(swarm.run, horizon_ns).encode() for i in tallies}, "Finish"))
+            _monitored_loop(swarm, clock, sorted(nbrs), to_ns(scenario.monitor_period), absorb)
+        absorb(swarm.command({i: wire.Finish(swarm.run, horizon_ns).encode() for i in nbrs}, "Finish"))
         absorb.drain()
-        advance(horizon_ns)
+        clock.advance(horizon_ns)
     except BaseException as exc:
         error = exc
         absorb.drain(reraise=False)  # everything received is recorded before the error record
         agent = getattr(exc, "agent", None)
         what = (f"{type(exc).__name__}: {exc}" if isinstance(exc, Exception)
                 else "interrupted")  # KeyboardInterrupt (SIGINT), SIGTERM, SystemExit
-        rec.error(clock["t"], agent, what)
+        rec.error(ErrorRecord(clock.now, agent, what))
         if isinstance(exc, RunError):
-            raise RunError(f"{exc} [virtual time {clock['t'] / NS:.6f} s; the log {path} holds "
+            raise RunError(f"{exc} [virtual time {clock.now / NS:.6f} s; the log {path} holds "
                            f"everything recorded up to then]", agent=agent) from None
         raise
     finally:
@@ -283,18 +253,23 @@ def run(scenario: Any, design: Any, rule: str, *, transport: str = "zenoh",
         finally:
             absorb.drain(reraise=False)
             wall = time.perf_counter() - wall0
-            t_arr, D_arr = np.array(tele.t), np.array(tele.D)
-            result = RunResult(
-                strategy=rule, transport=transport, path=path, run_id=swarm.run,
-                conditions=conditions,
-                agents=tuple(tallies[i].to_json(conditions) for i in sorted(tallies)),
-                settling=settling_report(t_arr, D_arr), wall_time_s=wall, horizon=scenario.horizon)
+            result = RunResult(rule=rule, transport=swarm.transport, path=path, run_id=swarm.run,
+                               tallies=tally.result(rule, scenario.horizon), wall_time_s=wall,
+                               horizon=scenario.horizon)
             rec.finish({
-                "tallies": result.tallies(),
-                "run_info": {"run_id": swarm.run, "transport": transport, "wall_time_s": wall,
-                             "completed": error is None, "virtual_time_reached_s": clock["t"] / NS},
+                "tallies": result.tallies,
+                "run_info": {"run_id": swarm.run, "transport": swarm.transport, "wall_time_s": wall,
+                             "completed": error is None, "virtual_time_reached_s": clock.now / NS},
             })
     return result
+
+
+def _progress_bar(horizon: float, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=horizon, unit="s", desc=desc, leave=False,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} s virtual "
+                           "[{elapsed}<{remaining}]")
 
 
 class _Absorber:
@@ -353,50 +328,43 @@ class _Absorber:
             raise self._error
 
 
-def _scheduled_loop(swarm: Swarm, scenario: Any, nbrs: dict[int, tuple[tuple[int, float], ...]],
-                    horizon_ns: int, absorb: Callable, advance: Callable) -> None:
+def _scheduled_loop(swarm: Swarm, clock: Clock, nbrs: dict[int, tuple[tuple[int, float], ...]],
+                    absorb: Callable) -> None:
     """Grant each agent its instants in (time, agent id) order; same instant: sample, then schedule."""
-    queue = [(0, i) for i in sorted(nbrs)]
-    heapq.heapify(queue)
-    last = 0
-    while queue and queue[0][0] < horizon_ns:
-        t = queue[0][0]
-        if t < last:
-            raise RunError(f"virtual clock would go back from {last} ns to {t} ns")
-        last = t
-        batch = []
-        while queue and queue[0][0] == t:
-            batch.append(heapq.heappop(queue)[1])
-        due = set(batch)
+    for i in sorted(nbrs):
+        clock.schedule(0, i)
+    while clock.pending():
+        t, due = clock.pop_due()
+        batch = sorted(due)
         cot = {i: [j for j, _ in nbrs[i] if j in due] for i in batch}
-        advance(t)
         reports = swarm.command({i: wire.Grant(swarm.run, t, cot[i]).encode() for i in batch},
                                 f"Grant at t = {t} ns")
         second = {i: wire.Schedule(swarm.run, t, cot[i]).encode() for i in batch if cot[i]}
         if second:
             later = swarm.command(second, f"Schedule at t = {t} ns")
-            for i, r in later.items():  # merge each agent's two reports in order
+            for i, r in later.items():  # each agent's two reports, in order
                 a = reports[i]
-                reports[i] = wire.Report(a.run, a.agent, None, r.next_ns, a.events + r.events,
+                reports[i] = wire.Report(a.run, a.agent, None, -1, r.next_ns, a.events + r.events,
                                          a.messages + r.messages, a.telemetry + r.telemetry)
         absorb(reports)
         for i in batch:
             nxt = reports[i].next_ns
             if nxt <= t:
-                raise RunError(f"agent {i} asked for t = {nxt} ns at t = {t} ns; expected a later instant")
-            heapq.heappush(queue, (nxt, i))
+                raise RunError(f"agent {i} asked for t = {nxt} ns at t = {t} ns; expected a later "
+                               f"instant", agent=i)
+            clock.schedule(nxt, i)
 
 
-def _monitored_loop(swarm: Swarm, scenario: Any, horizon_ns: int, absorb: Callable,
-                    advance: Callable) -> None:
+def _monitored_loop(swarm: Swarm, clock: Clock, agents: list[int], period_ns: int,
+                    absorb: Callable) -> None:
     """Windows of monitoring checks; the agents publish and evaluate at every check inside."""
-    h = to_ns(scenario.monitor_period)
-    per = max(1, int(math.floor(WINDOW_S * NS / h)))
-    t0 = 0
-    agents = list(range(1, scenario.n_agents + 1))
-    while t0 < horizon_ns:
-        t1 = min(horizon_ns, t0 + per * h)
-        advance(t0)
+    per = max(1, int(math.floor(WINDOW_S * NS / period_ns)))
+    clock.schedule(0, "window")
+    while clock.pending():
+        t0, _ = clock.pop_due()
+        t1 = min(clock.horizon_ns, t0 + per * period_ns)
         absorb(swarm.command({i: wire.Window(swarm.run, t0, t1).encode() for i in agents},
                              f"Window [{t0}, {t1}) ns"))
-        t0 = t1
+        if t1 < clock.horizon_ns:
+            clock.schedule(t1, "window")
+

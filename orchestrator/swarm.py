@@ -26,9 +26,8 @@ from typing import Any, Callable, Protocol
 
 from agent import keys, wire
 from agent.config import AgentConfig
-from agent.core import AgentCore
-from agent.errors import AgentError
-from agent.runtime import Runtime
+from agent.errors import AgentError, NeighbourError
+from agent.runtime import Collect, Runtime
 from agent import trace
 
 from .errors import RunError
@@ -40,7 +39,10 @@ def new_run_id() -> str:
 
 
 class Swarm(Protocol):
+    """Where a run's agents live: `ZenohSwarm` (processes) or `InProcessSwarm`."""
+
     run: str
+    transport: str
 
     def start(self, configs: list[AgentConfig]) -> None: ...
 
@@ -54,16 +56,21 @@ def _decode_report(agent: int, data: bytes, run: str, what: str) -> wire.Report:
         rep = wire.decode(data, wire.Report, run=run)
     except AgentError as exc:
         raise RunError(f"agent {agent} answered {what} with a malformed report: {exc}") from None
-    if rep.error:
-        raise RunError(f"agent {agent} failed at {what}: {rep.error}")
     if rep.agent != agent:
         raise RunError(f"agent {agent}'s report claims to be from agent {rep.agent}")
+    if rep.error:
+        culprit = rep.culprit if rep.culprit > 0 else agent
+        if culprit != agent:
+            raise RunError(f"agent {culprit} is not answering its neighbours (hung?): {rep.error}",
+                           agent=culprit)
+        raise RunError(f"agent {agent} failed at {what}: {rep.error}", agent=agent)
     return rep
 
 
 # --------------------------------------------------------------------------- in-process
 class _InProcessNet:
-    """Direct calls between agents of one process; the bytes are the Zenoh ones."""
+    """An agent's neighbours in this process: queries are direct calls of the neighbour's core,
+    publications go to the swarm's mailbox; the bytes are the Zenoh ones."""
 
     def __init__(self, swarm: "InProcessSwarm", agent_id: int) -> None:
         self.swarm = swarm
@@ -77,23 +84,35 @@ class _InProcessNet:
         for j, p in payloads.items():
             core = self.swarm.runtimes[j].core
             if core is None:
-                raise AgentError(f"agent {j} is not initialised")
+                raise NeighbourError(f"agent {j} is not initialised", j)
             out[j] = core.serve(p)
         return out
 
-    def publish(self, payload: bytes) -> None:  # monitored windows are driven by the swarm
-        raise AgentError("in-process publications are delivered by InProcessSwarm")
+    def publish(self, t_ns: int, payload: bytes) -> None:
+        self.swarm.mailbox[t_ns, self.id] = payload
 
     def collect(self, t_ns: int, senders: tuple[int, ...]) -> dict[int, bytes]:
-        raise AgentError("in-process publications are delivered by InProcessSwarm")
+        box = self.swarm.mailbox
+        missing = [j for j in senders if (t_ns, j) not in box]
+        if missing:
+            raise NeighbourError(f"agent {self.id}: neighbours {missing} published no estimate "
+                                 f"for t = {t_ns} ns", missing[0])
+        return {j: box[t_ns, j] for j in senders}
 
 
 class InProcessSwarm:
-    """All agents in this process. Commands of one instant run in agent-id order."""
+    """All agents in this process, each behind its own `Runtime` as in a process.
+
+    A command's agents run in agent-id order, stepped in lock-step at every monitoring check:
+    each one publishes and waits (`agent.runtime.Collect`) until all have published.
+    """
+
+    transport = "inprocess"
 
     def __init__(self, run: str | None = None) -> None:
         self.run = run or new_run_id()
         self.runtimes: dict[int, Runtime] = {}
+        self.mailbox: dict[tuple[int, int], bytes] = {}   # (t_ns, sender) -> publication
 
     def start(self, configs: list[AgentConfig]) -> None:
         for cfg in configs:
@@ -101,31 +120,39 @@ class InProcessSwarm:
         self.command({c.agent_id: wire.Init(self.run, c.to_wire()).encode() for c in configs}, "Init")
 
     def command(self, commands: dict[int, bytes], what: str) -> dict[int, wire.Report]:
-        first = wire.decode(next(iter(commands.values())))
-        if isinstance(first, wire.Window):
-            return self._window(commands, first, what)
-        return {i: _decode_report(i, self.runtimes[i].handle(commands[i]), self.run, what)
-                for i in sorted(commands)}
-
-    def _window(self, commands: dict[int, bytes], w: wire.Window, what: str) -> dict[int, wire.Report]:
-        """The monitoring checks of a window in lock-step: all publish, then all evaluate."""
-        cores: dict[int, AgentCore] = {}
-        for i in sorted(commands):
-            core = self.runtimes[i].core
-            if core is None:
-                raise RunError(f"agent {i} got a window before Init")
-            cores[i] = core
-        try:
-            for t in next(iter(cores.values())).checks(w.t0_ns, w.t1_ns):
-                pubs = {i: c.begin_check(t) for i, c in cores.items()}
-                for i, c in cores.items():
-                    c.end_check(t, {j: pubs[j] for j in c.neighbour_ids})
-        except AgentError as exc:
-            raise RunError(f"{what}: {exc}") from None
-        return {i: _decode_report(i, c.take_report(), self.run, what) for i, c in cores.items()}
+        running = {i: self.runtimes[i].steps(commands[i]) for i in sorted(commands)}
+        sends: dict[int, Any] = dict.fromkeys(running)
+        out: dict[int, bytes] = {}
+        while running:
+            waiting: dict[int, Collect] = {}
+            for i, steps in running.items():
+                try:
+                    waiting[i] = steps.send(sends[i])
+                except StopIteration as stop:
+                    out[i] = stop.value
+            running = {i: running[i] for i in waiting}
+            for i, need in waiting.items():
+                try:
+                    sends[i] = self.runtimes[i].net.collect(need.t_ns, need.senders)
+                except NeighbourError as exc:
+                    out[i] = _throw(running.pop(i), exc)
+            collected = {w.t_ns for w in waiting.values()}  # every agent of a check has it now
+            for key in [k for k in self.mailbox if k[0] in collected]:
+                del self.mailbox[key]
+        return {i: _decode_report(i, out[i], self.run, what) for i in sorted(out)}
 
     def close(self) -> None:
         self.runtimes.clear()
+        self.mailbox.clear()
+
+
+def _throw(steps: Any, exc: BaseException) -> bytes:
+    """Hand ``exc`` to a running command; it answers with its error report."""
+    try:
+        steps.throw(exc)
+    except StopIteration as stop:
+        return stop.value
+    raise RunError("a command went on after an error was handed to it")
 
 
 # --------------------------------------------------------------------------- Zenoh
@@ -253,6 +280,8 @@ class ZenohSwarm:
     disappears (its process died, its connection broke) or whose process exits fails the run at
     once; an agent that does not answer a command within ``timeout`` s (hung) fails it then.
     """
+
+    transport = "zenoh"
 
     #: How often a command wait looks at the agent processes (wall clock, never the model).
     POLL_S = 0.2
@@ -445,7 +474,7 @@ class ZenohSwarm:
     def _wait(self, commands: dict[int, bytes], events: queue.SimpleQueue, what: str,
               timeout: float) -> dict[int, wire.Report]:
         reports: dict[int, wire.Report] = {}
-        problems: dict[int, str] = {}
+        problems: dict[int, RunError] = {}
         done: set[int] = set()
         deadline = time.monotonic() + timeout + 1.0
         # Done when every agent has answered with a valid report (its query's end, which follows,
@@ -469,13 +498,10 @@ class ZenohSwarm:
                 try:  # a foreign queryable on the same key may answer too: keep the valid report
                     reports[i] = _decode_report(i, data, self.run, what)
                 except RunError as exc:
-                    problems[i] = str(exc)
+                    problems[i] = exc
         for i in sorted(set(commands) - set(reports)):
             if i in problems:
-                c = _culprit(problems[i], i)
-                if c != i:
-                    raise RunError(f"agent {c} is not answering its neighbours (hung?): {problems[i]}", agent=c)
-                raise RunError(problems[i], agent=c)
+                raise problems[i]
             self._check_procs(what)
             raise RunError(f"agent {i} did not answer {what} within {timeout} s (hung?)", agent=i)
         return reports
@@ -538,11 +564,3 @@ def _zenoh_reason(exc: BaseException | None) -> str:
     """Zenoh's error text without the Rust source location it appends."""
     text = str(exc)
     return text.split("  at /", 1)[0].split(" at /root/", 1)[0].strip()
-
-
-def _culprit(text: str, default: int) -> int:
-    """The agent a failure report blames: a neighbour that did not answer, else the reporter."""
-    import re
-
-    m = re.search(r"neighbours? \[?(\d+)", text)
-    return int(m.group(1)) if m else default

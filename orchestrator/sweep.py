@@ -66,17 +66,31 @@ def parse_seeds(text: str) -> list[int]:
     return out
 
 
-def parse_param(text: str) -> tuple[str, list[float]]:
-    """``"kappa=2,3"`` -> ("kappa", [2.0, 3.0])."""
+def _param_value(v: str) -> float | int | bool:
+    v = v.strip()
+    if v.lower() in ("true", "false"):
+        return v.lower() == "true"
+    try:
+        return int(v)
+    except ValueError:
+        return float(v)
+
+
+def parse_param(text: str) -> tuple[str, list[float | int | bool]]:
+    """``"kappa=2,3"`` -> ("kappa", [2, 3]); ``"rule.scan_step=1e-6,2e-6"`` sweeps a parameter of
+    the rule (the scenario's ``[rule]`` table; checked by the rule when the run starts)."""
     name, sep, vals = str(text).partition("=")
     name = name.strip()
-    if not sep or name not in SWEEPABLE:
+    is_rule = name.startswith("rule.") and len(name) > len("rule.")
+    if not sep or not (is_rule or name in SWEEPABLE):
         raise ScenarioError([("--param", text, f"expected NAME=V1,V2,... with NAME one of "
-                                               f"{', '.join(SWEEPABLE)}")], "--param")
+                                               f"{', '.join(SWEEPABLE)}, or rule.<parameter>")],
+                            "--param")
     try:
-        values = [float(v) for v in vals.split(",") if v.strip()]
+        values = [_param_value(v) for v in vals.split(",") if v.strip()]
     except ValueError:
-        raise ScenarioError([("--param", text, "expected numbers after '='")], "--param") from None
+        raise ScenarioError([("--param", text, "expected numbers (or true/false) after '='")],
+                            "--param") from None
     if not values:
         raise ScenarioError([("--param", text, "expected at least one value after '='")], "--param")
     return name, values
@@ -90,18 +104,19 @@ def scenario_with(scenario: Any, params: dict[str, float]) -> Any:
 
     data = scenario.to_dict()
     for name, value in params.items():
-        section, key = SWEEPABLE[name]
+        section, key = ("rule", name[len("rule."):]) if name.startswith("rule.") else SWEEPABLE[name]
         data[section] = {**data.get(section, {}), key: value}
     return scenario_from_dict(data, source=f"{scenario.source} with {params}")
 
 
 def violations_13(path: str | Path, mu_e: float, n_agents: int) -> tuple[int, int]:
     """(violations, samples): grid samples of ``/agent_<i>/state`` with e_norm > mu_e * p_norm."""
+    from agent.records import agent_topics
+
     from .logread import iter_records
 
     bad = total = 0
-    topics = [f"/agent_{i}/state" for i in range(1, n_agents + 1)]
-    for _topic, _t, rec in iter_records(path, topics=topics):
+    for _topic, _t, rec in iter_records(path, topics=agent_topics(n_agents, ("state",))):
         total += 1
         if rec["e_norm"] > mu_e * rec["p_norm"]:
             bad += 1
@@ -192,16 +207,13 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
     > 1 runs that many in-process runs at once in forked worker processes (one per core is what a
     run can use); the rows, their order and the logs are the same as with ``jobs = 1``.
     """
-    from agent.rules import RULES, get_rule
+    from agent.rules import get_rule
 
     from .design import design, require_runnable
     from .scenario import load_scenario
 
     params = dict(params or {})
     for r in rules:
-        if r not in RULES:
-            raise ScenarioError([("--rules", r, f"expected registered rules: {', '.join(sorted(RULES))}")],
-                                "--rules")
         get_rule(r)
     if jobs < 1:
         raise ScenarioError([("--jobs", jobs, "expected an integer >= 1")], "--jobs")
@@ -275,8 +287,9 @@ def _run_task(task: _Task) -> SweepRow:
     from . import simulation
 
     t0 = time.perf_counter()
-    res = simulation.run(task.scenario, task.design, task.rule, transport=task.transport,
-                         path=task.path, progress=False)
+    swarm = simulation.make_swarm(task.transport, task.scenario.n_agents)
+    res = simulation.run(task.scenario, task.design, task.rule, swarm,
+                         simulation.RunOptions(path=task.path, progress=False))
     wall = time.perf_counter() - t0
     bad, samples = violations_13(task.path, float(task.design.mu_e), task.scenario.n_agents)
     by_cond: dict[str, int] = {}

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(t, indent=2))
     else:
-        print(report.tally_table(t, f"{args.log}: strategy {t.get('strategy')}"))
+        print(report.tally_table(t, f"{args.log}: rule {t.get('rule', t.get('strategy'))}"))
         tot = t["totals"]
         print(f"totals: {tot['triggers']} triggers, {tot['messages']} messages, "
               f"{tot.get('bytes', 0)} bytes")

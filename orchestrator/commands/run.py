@@ -1,4 +1,4 @@
-"""`run`: run a scenario (default: the paper's, both strategies) and write one MCAP per strategy."""
+"""`run`: run a scenario (default: the paper's, rules et and st) and write one MCAP per rule."""
 
 from __future__ import annotations
 
@@ -9,22 +9,24 @@ from ..errors import ScenarioError
 
 EXAMPLES = """examples:
   python -m orchestrator run                         # paper scenario, ST and ET, over Zenoh
-  python -m orchestrator run --strategy st --transport inprocess --horizon 0.5
+  python -m orchestrator run --rule st --transport inprocess --horizon 0.5
   python -m orchestrator run my_scenario.toml --seed 3 --out logs/
-  python -m orchestrator run --monitor-period 5e-5 --strategy et
-  python -m orchestrator run --strategy st --launch none --listen tcp/0.0.0.0:7447 --run-id demo1
+  python -m orchestrator run --monitor-period 5e-5 --rule et
+  python -m orchestrator run --rule st-local --transport inprocess   # parameters: [rule] table
+  python -m orchestrator run --rule st --launch none --listen tcp/0.0.0.0:7447 --run-id demo1
       # then on each host: python -m agent --connect tcp/<this host>:7447 --run demo1 --id I
 """
 
 
 def add_parser(sub) -> None:
     r = sub.add_parser("run", help="run a scenario (default: the paper's, both strategies)",
-                       description="Run a scenario and write one MCAP log per strategy.",
+                       description="Run a scenario and write one MCAP log per rule.",
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("scenario", nargs="?", default=None,
                    help="scenario TOML file or built-in name (default: paper)")
-    r.add_argument("--strategy", default=None,
-                   help="st, et, both, or any registered rule (default: the scenario's, paper: both)")
+    r.add_argument("--rule", "--strategy", default=None, dest="rule",
+                   help="triggering rule: st, et, st-local, any registered rule, or both (et, then "
+                        "st); default: the scenario's [run] rule (paper: both). --strategy is an alias")
     r.add_argument("--seed", type=int, default=None, help="seed of the initial states")
     r.add_argument("--horizon", type=float, default=None, help="virtual seconds to simulate")
     r.add_argument("--transport", choices=("zenoh", "inprocess"), default="zenoh",
@@ -51,51 +53,48 @@ def add_parser(sub) -> None:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _strategies(arg: str | None, scenario) -> list[str]:
-    s = arg or scenario.strategy
-    return ["et", "st"] if s == "both" else [s]
+def _rules(arg: str | None, scenario) -> list[str]:
+    r = arg or scenario.rule
+    return ["et", "st"] if r == "both" else [r]
 
 
 def run(args: argparse.Namespace) -> int:
-    from agent.rules import RULES
+    from agent.rules import get_rule
 
     from .. import report, simulation
     from ..design import design, require_runnable
     from ..scenario import load_scenario
 
-    overrides = {k: getattr(args, k) for k in ("seed", "horizon", "monitor_period")
+    overrides = {k: getattr(args, k) for k in ("seed", "horizon", "monitor_period", "rule")
                  if getattr(args, k) is not None}
     sc = load_scenario(args.scenario, **overrides)
-    strategies = _strategies(args.strategy, sc)
-    unknown = [s for s in strategies if s not in RULES]
-    if unknown:
-        raise ScenarioError([("strategy", unknown[0], f"one of both, {', '.join(sorted(RULES))}")],
-                            "--strategy")
-    if args.launch == "none" and len(strategies) > 1:
-        raise ScenarioError([("--strategy", "both", "one strategy with --launch none (the agents "
+    rules = _rules(args.rule, sc)
+    for r in rules:
+        get_rule(r)  # checked by the scenario already; a plugin may have gone since
+    if args.launch == "none" and len(rules) > 1:
+        raise ScenarioError([("--rule", "both", "one rule with --launch none (the agents "
                               "you start serve one run)")], "command line")
     start_timeout = args.start_timeout or (600.0 if args.launch == "none" else 60.0)
     dz = design(sc)
     require_runnable(dz)
+    zopts = simulation.ZenohOptions(connect=args.connect, listen=args.listen, launcher=args.launch,
+                                    timeout=args.timeout, start_timeout=start_timeout)
+    opts = simulation.RunOptions(out_dir=args.out, progress=False if args.no_progress else None)
     results = []
-    for s in strategies:
-        res = simulation.run(sc, dz, s, transport=args.transport, out_dir=args.out,
-                             connect=args.connect, listen=args.listen, launcher=args.launch,
-                             run_id=args.run_id, timeout=args.timeout, start_timeout=start_timeout,
-                             progress=False if args.no_progress else None)
+    for r in rules:
+        swarm = simulation.make_swarm(args.transport, sc.n_agents, args.run_id, zopts)
+        res = simulation.run(sc, dz, r, swarm, opts)
         results.append(res)
         if not args.json:
-            print(report.run_summary(res))
-            print()
-    by = {r.strategy: r for r in results}
+            print(report.run_summary(res), flush=True)
+            print(flush=True)
+    by = {r.rule: r for r in results}
     if args.json:
-        print(json.dumps({r.strategy: {**r.tallies(), "log": str(r.path), "wall_time_s": r.wall_time_s,
-                                       "transport": r.transport} for r in results}, indent=2))
+        print(json.dumps({r.rule: {**r.tallies, "log": str(r.path), "wall_time_s": r.wall_time_s,
+                                   "transport": r.transport} for r in results}, indent=2))
     elif "et" in by and "st" in by:
         from ..compare import compare_tallies
 
-        print(report.compare_table(compare_tallies(by["et"].tallies(), by["st"].tallies(),
+        print(report.compare_table(compare_tallies(by["et"].tallies, by["st"].tallies,
                                                    logs=(str(by["et"].path), str(by["st"].path)))))
     return 0
-
-

@@ -1,0 +1,252 @@
+"""The record vocabulary of a run: what agents report and what the log holds, defined once.
+
+An agent reports three kinds of records to the orchestrator (inside a `wire.Report`, as compact
+positional lists: their *wire* form); the orchestrator writes five kinds to the MCAP log (as JSON
+objects with a JSON Schema: their *log* form) on the topics named here:
+
+==================  ==========================  ==============================================
+record              topic                       what
+==================  ==========================  ==============================================
+`EventRecord`       ``/agent_<i>/event``        agent i sampled p_i and updated its control
+`MessageRecord`     ``/agent_<i>/message``      one payload agent i sent to a neighbour
+`StateRecord`       ``/agent_<i>/state``        agent i on the recording grid (telemetry)
+`FormationRecord`   ``/formation``              D(t) = max_ij ||z_i - z_j|| on the grid
+`ErrorRecord`       ``/run/error``              why a run failed
+==================  ==========================  ==============================================
+
+`Sample` is an agent's raw grid sample (its wire form); the orchestrator turns the samples of all
+agents at one grid instant into `StateRecord`s and a `FormationRecord` (p_i needs the neighbours).
+
+Every conversion lives here, so the agent core, the recorder, the log reader, replay, sweep and
+the plots agree on field names and order. The log form of each record is byte-for-byte what
+``json.dumps(obj, separators=(",", ":"))`` gives for its fields in the order of `to_json`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+NS = 1_000_000_000
+
+#: The sample every agent takes at t = 0; it is not a triggering event in the tallies.
+COND_INIT = "init"
+
+#: Kinds of agent-to-agent messages.
+KIND_QUERY = "query"
+KIND_REPLY = "reply"
+KIND_PUBLICATION = "publication"
+MESSAGE_KINDS = (KIND_QUERY, KIND_REPLY, KIND_PUBLICATION)
+
+#: The per-agent channels of a log, and the run-wide ones.
+AGENT_CHANNELS = ("message", "event", "state")
+TOPIC_FORMATION = "/formation"
+TOPIC_ERROR = "/run/error"
+
+_ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode  # built once
+
+
+def dumps(obj: Any) -> bytes:
+    """Compact JSON bytes, NaN refused: the encoding of every record and schema in a log."""
+    return _ENCODE(obj).encode()
+
+
+# ---------------------------------------------------------------------------- topics
+def topic(agent: int, channel: str) -> str:
+    """``/agent_<agent>/<channel>``, channel one of `AGENT_CHANNELS`."""
+    return f"/agent_{agent}/{channel}"
+
+
+def agent_topics(n_agents: int, channels: Iterable[str] = AGENT_CHANNELS,
+                 agents: Iterable[int] | None = None) -> list[str]:
+    """The topics of ``channels`` for agents 1..n (or only ``agents``), agent by agent."""
+    ids = range(1, n_agents + 1) if agents is None else sorted(agents)
+    chans = tuple(channels)
+    return [topic(i, c) for i in ids for c in chans]
+
+
+def parse_topic(name: str) -> tuple[int | None, str]:
+    """(agent, channel) of a topic: ``/agent_3/event`` -> (3, "event"), ``/formation`` ->
+    (None, "formation"), ``/run/error`` -> (None, "error"); anything else -> (None, name)."""
+    if name.startswith("/agent_"):
+        head, _, chan = name[7:].partition("/")
+        if head.isdigit() and chan:
+            return int(head), chan
+    if name == TOPIC_FORMATION:
+        return None, "formation"
+    if name == TOPIC_ERROR:
+        return None, "error"
+    return None, name
+
+
+# ---------------------------------------------------------------------------- records
+@dataclass(frozen=True, slots=True)
+class EventRecord:
+    """Agent ``agent`` sampled p_i at ``t_ns`` under ``condition`` (a declared condition of its
+    rule, the paper's equation number, or ``"init"``); ``next_ns`` is the instant it scheduled
+    (-1 for monitored rules); ``details`` what the rule measured (T1, T2, phi1, ...; -1.0 stands
+    for an infinite value)."""
+
+    t_ns: int
+    agent: int
+    condition: str
+    p_norm: float
+    e_norm: float
+    eps_norm: float
+    next_ns: int = -1
+    details: dict = field(default_factory=dict)
+
+    def to_wire(self) -> list:
+        return [self.t_ns, self.condition, self.p_norm, self.e_norm, self.eps_norm, self.next_ns,
+                self.details]
+
+    @classmethod
+    def from_wire(cls, agent: int, v: list) -> "EventRecord":
+        t_ns, cond, n_p, n_e, n_eps, next_ns, details = v
+        return cls(t_ns, agent, cond, n_p, n_e, n_eps, next_ns, details)
+
+    def to_json(self) -> dict:
+        d = self.details
+        return {"t": self.t_ns / NS, "t_ns": self.t_ns, "agent": self.agent,
+                "condition": self.condition, "p_norm": self.p_norm, "e_norm": self.e_norm,
+                "eps_norm": self.eps_norm,
+                "next_t": self.next_ns / NS if self.next_ns >= 0 else None,
+                "T1": d.get("T1"), "T2": d.get("T2"), "details": d}
+
+    @classmethod
+    def from_json(cls, r: dict) -> "EventRecord":
+        nt = r.get("next_t")
+        return cls(int(r["t_ns"]), int(r["agent"]), str(r["condition"]), float(r["p_norm"]),
+                   float(r["e_norm"]), float(r["eps_norm"]),
+                   -1 if nt is None else int(round(float(nt) * NS)), dict(r.get("details") or {}))
+
+
+@dataclass(frozen=True, slots=True)
+class MessageRecord:
+    """One payload of ``nbytes`` bytes that crossed from ``sender`` to ``receiver`` at ``t_ns``."""
+
+    t_ns: int
+    sender: int
+    receiver: int
+    kind: str
+    nbytes: int
+
+    def to_wire(self) -> list:
+        return [self.t_ns, self.sender, self.receiver, self.kind, self.nbytes]
+
+    @classmethod
+    def from_wire(cls, v: list) -> "MessageRecord":
+        return cls(*v)
+
+    def to_json(self) -> dict:
+        return {"t": self.t_ns / NS, "t_ns": self.t_ns, "sender": self.sender,
+                "receiver": self.receiver, "kind": self.kind, "bytes": self.nbytes}
+
+    def json_bytes(self) -> bytes:
+        """`dumps(self.to_json())`, formatted directly: the hot path of a run's recording."""
+        return (f'{{"t":{self.t_ns / NS!r},"t_ns":{self.t_ns},"sender":{self.sender},'
+                f'"receiver":{self.receiver},"kind":"{self.kind}","bytes":{self.nbytes}}}').encode()
+
+    @classmethod
+    def from_json(cls, r: dict) -> "MessageRecord":
+        return cls(int(r["t_ns"]), int(r["sender"]), int(r["receiver"]), str(r["kind"]),
+                   int(r["bytes"]))
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """An agent's grid sample at ``t_ns`` (wire form only): its x, x_hat, z = x_hat - h, the p_i
+    it holds in its control, and eps_i = y_i - C x_hat_i."""
+
+    t_ns: int
+    x: list
+    x_hat: list
+    z: list
+    p_held: list
+    eps: list
+
+    def to_wire(self) -> list:
+        return [self.t_ns, self.x, self.x_hat, self.z, self.p_held, self.eps]
+
+    @classmethod
+    def from_wire(cls, v: list) -> "Sample":
+        return cls(*v)
+
+
+@dataclass(frozen=True, slots=True)
+class StateRecord:
+    """Agent ``agent`` on the recording grid: x, x_hat, z and the norms of p_i (from the
+    neighbours' z at that instant), e_i = p_i(t_k) - p_i and eps_i."""
+
+    t_ns: int
+    agent: int
+    x: list
+    x_hat: list
+    z: list
+    p_norm: float
+    e_norm: float
+    eps_norm: float
+
+    def to_json(self) -> dict:
+        return {"t": self.t_ns / NS, "t_ns": self.t_ns, "agent": self.agent, "x": self.x,
+                "x_hat": self.x_hat, "z": self.z, "p_norm": self.p_norm, "e_norm": self.e_norm,
+                "eps_norm": self.eps_norm}
+
+    @classmethod
+    def from_json(cls, r: dict) -> "StateRecord":
+        return cls(int(r["t_ns"]), int(r["agent"]), list(r["x"]), list(r["x_hat"]), list(r["z"]),
+                   float(r["p_norm"]), float(r["e_norm"]), float(r["eps_norm"]))
+
+
+@dataclass(frozen=True, slots=True)
+class FormationRecord:
+    """The formation error D at grid instant ``t_ns``."""
+
+    t_ns: int
+    D: float
+
+    def to_json(self) -> dict:
+        return {"t": self.t_ns / NS, "t_ns": self.t_ns, "D": self.D}
+
+    @classmethod
+    def from_json(cls, r: dict) -> "FormationRecord":
+        return cls(int(r["t_ns"]), float(r["D"]))
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorRecord:
+    """Why the run failed at virtual time ``t_ns``; ``agent`` the one at fault (None: no agent's)."""
+
+    t_ns: int
+    agent: int | None
+    message: str
+
+    def to_json(self) -> dict:
+        return {"t": self.t_ns / NS, "t_ns": self.t_ns, "agent": self.agent, "message": self.message}
+
+    @classmethod
+    def from_json(cls, r: dict) -> "ErrorRecord":
+        a = r.get("agent")
+        return cls(int(r["t_ns"]), None if a is None else int(a), str(r["message"]))
+
+
+Record = EventRecord | MessageRecord | StateRecord | FormationRecord | ErrorRecord
+
+_BY_CHANNEL: dict[str, Any] = {"event": EventRecord, "message": MessageRecord, "state": StateRecord,
+                               "formation": FormationRecord, "error": ErrorRecord}
+
+
+def from_log(topic_name: str, obj: dict) -> Record:
+    """The typed record of a log entry on ``topic_name`` (its JSON already decoded)."""
+    _, chan = parse_topic(topic_name)
+    cls = _BY_CHANNEL.get(chan)
+    if cls is None:
+        raise ValueError(f"{topic_name!r} is not a topic of a formation-cosim log")
+    return cls.from_json(obj)
+
+
+def finite_or_minus_one(details: dict) -> dict:
+    """A rule's details as log values: floats, an infinite or NaN value as -1.0 (JSON has no inf)."""
+    return {k: (float(v) if math.isfinite(v) else -1.0) for k, v in details.items()}

@@ -1,0 +1,132 @@
+"""The counts of a run, from its records: one computation for a live run and for a log scan.
+
+`Tally` takes `agent.records` records one by one, from the agents' reports as a run goes or from
+a log read back, and `Tally.result` gives the object ``count --json`` prints: per agent the
+triggers by condition (the paper's Tables 1 and 2; the initial sample at t = 0 is not a trigger),
+the messages sent and received by kind with their bytes, the mean and minimum inter-event times;
+the totals; the settling times of D(t).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any, Iterable
+
+import numpy as np
+
+from agent.records import (COND_INIT, NS, EventRecord, FormationRecord, MessageRecord, Record)
+
+from .metrics import settling_report
+
+
+class _AgentCounts:
+    __slots__ = ("triggers", "sent", "received", "bytes_sent", "bytes_received", "sample_times")
+
+    def __init__(self) -> None:
+        self.triggers: Counter = Counter()
+        self.sent: Counter = Counter()
+        self.received: Counter = Counter()
+        self.bytes_sent = 0
+        self.bytes_received = 0
+        self.sample_times: list[int] = []
+
+
+class Tally:
+    """Counts of agents 1..``n_agents`` (more appear if a record names them)."""
+
+    def __init__(self, n_agents: int, conditions: Iterable[str]) -> None:
+        self.conditions = tuple(conditions)
+        self._agents: dict[int, _AgentCounts] = {i: _AgentCounts() for i in range(1, n_agents + 1)}
+        self._t: list[float] = []
+        self._D: list[float] = []
+        self.last_ns = 0
+
+    def _of(self, i: int) -> _AgentCounts:
+        a = self._agents.get(i)
+        if a is None:
+            a = self._agents[i] = _AgentCounts()
+        return a
+
+    def add(self, rec: Record) -> None:
+        """Count one record (state and error records count nothing)."""
+        if type(rec) is MessageRecord:
+            self.message(rec)
+        elif type(rec) is EventRecord:
+            self.event(rec)
+        elif type(rec) is FormationRecord:
+            self.formation(rec)
+        self.last_ns = max(self.last_ns, rec.t_ns)
+
+    def event(self, ev: EventRecord) -> None:
+        a = self._of(ev.agent)
+        if ev.condition != COND_INIT:
+            a.triggers[ev.condition] += 1
+        a.sample_times.append(ev.t_ns)
+
+    def message(self, m: MessageRecord) -> None:
+        s, d = self._of(m.sender), self._of(m.receiver)
+        s.sent[m.kind] += 1
+        s.bytes_sent += m.nbytes
+        d.received[m.kind] += 1
+        d.bytes_received += m.nbytes
+
+    def formation(self, f: FormationRecord) -> None:
+        self._t.append(f.t_ns / NS)
+        self._D.append(f.D)
+
+    @property
+    def formation_series(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t in s, D) on the recording grid, as counted so far."""
+        return np.array(self._t), np.array(self._D)
+
+    def agent_rows(self) -> list[dict]:
+        rows = []
+        for i in sorted(self._agents):
+            a = self._agents[i]
+            by_cond = {c: int(a.triggers.get(c, 0)) for c in self.conditions}
+            for c, k in sorted(a.triggers.items()):
+                by_cond.setdefault(c, int(k))
+            times = a.sample_times
+            gaps = np.diff(np.array(times, dtype=np.int64)) if len(times) > 1 else None
+            rows.append({
+                "id": i,
+                "triggers": {"total": sum(by_cond.values()), "by_condition": by_cond},
+                "messages": {
+                    "sent": int(sum(a.sent.values())), "received": int(sum(a.received.values())),
+                    "bytes_sent": a.bytes_sent, "bytes_received": a.bytes_received,
+                    "sent_by_kind": dict(sorted(a.sent.items())),
+                    "received_by_kind": dict(sorted(a.received.items())),
+                },
+                "inter_event": {
+                    "mean_s": float(gaps.mean() / NS) if gaps is not None else None,
+                    "min_s": float(gaps.min() / NS) if gaps is not None else None,
+                },
+            })
+        return rows
+
+    def result(self, rule: str | None, horizon: float | None) -> dict[str, Any]:
+        """The object ``count --json`` prints. ``strategy`` repeats ``rule`` for older readers."""
+        rows = self.agent_rows()
+        mins = [r["inter_event"]["min_s"] for r in rows if r["inter_event"]["min_s"] is not None]
+        t, D = self.formation_series
+        return {
+            "rule": rule,
+            "strategy": rule,
+            "conditions": list(self.conditions),
+            "agents": rows,
+            "totals": {"triggers": sum(r["triggers"]["total"] for r in rows),
+                       "messages": sum(r["messages"]["sent"] for r in rows),
+                       "bytes": sum(r["messages"]["bytes_sent"] for r in rows)},
+            "settling": settling_report(t, D),
+            "min_inter_event_s": min(mins) if mins else None,
+            "horizon": horizon,
+        }
+
+
+def tally(records: Iterable[Record], n_agents: int, conditions: Iterable[str], rule: str | None,
+          horizon: float | None) -> dict[str, Any]:
+    """The counts of ``records`` in one call (what `Tally` gives fed one by one)."""
+    t = Tally(n_agents, conditions)
+    for r in records:
+        t.add(r)
+    return t.result(rule, horizon)
