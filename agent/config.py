@@ -41,6 +41,19 @@ def _vector(name: str, v: Any, size: int) -> np.ndarray:
     return arr
 
 
+def _rule_params(v: Any) -> dict:
+    """A map of parameter name -> scalar (the rule checks the values against its declaration)."""
+    if not isinstance(v, dict):
+        raise WireError(f"config.rule_params = {v!r}: expected a map of name -> value")
+    for k, x in v.items():
+        if not isinstance(k, str):
+            raise WireError(f"config.rule_params: key {k!r}: expected a string")
+        if not (isinstance(x, (bool, int, str)) or (isinstance(x, float) and math.isfinite(x))):
+            raise WireError(f"config.rule_params.{k} = {x!r}: expected a bool, an integer, a finite "
+                            f"number or a string")
+    return dict(v)
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     """One agent's configuration. Times in integer nanoseconds; agent ids 1-based."""
@@ -70,6 +83,8 @@ class AgentConfig:
     horizon_ns: int
     monitor_ns: int
     record_ns: int
+    #: The rule's parameters, resolved by the orchestrator (`agent.rules.resolve_params`): every
+    #: parameter the rule declares, name -> bool, int, finite float or str.
     rule_params: dict
 
     @property
@@ -135,8 +150,7 @@ class AgentConfig:
         for k in ("run", "rule", "reading_14"):
             if not isinstance(d[k], str):
                 raise WireError(f"config.{k}: expected a string")
-        if not isinstance(d["rule_params"], dict):
-            raise WireError("config.rule_params: expected a map")
+        rule_params = _rule_params(d["rule_params"])
         return cls(
             run=d["run"], agent_id=agent_id, n_agents=n_agents, A=A, B=B, C=C, G=G, K=K,
             alpha=num("alpha", 0.0), kappa=num("kappa", 0.0), mu_e=num("mu_e", 0.0),
@@ -146,5 +160,5 @@ class AgentConfig:
             formation=tuple(form), x0=_vector("x0", d["x0"], n), xhat0=_vector("xhat0", d["xhat0"], n),
             rule=d["rule"], reading_14=d["reading_14"], horizon_ns=nat("horizon_ns", 1),
             monitor_ns=nat("monitor_ns", 1), record_ns=nat("record_ns", 1),
-            rule_params=dict(d["rule_params"]),
+            rule_params=rule_params,
         )

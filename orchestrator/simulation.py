@@ -45,8 +45,9 @@ def build_configs(scenario: Any, design: Any, rule: str, run: str) -> list[Agent
     """Every agent's configuration from the resolved scenario and its design; the rule's
     parameters are the scenario's ``[rule]`` table, checked and completed by the rule."""
     rules.load_plugins()
-    resolve = getattr(rules, "resolve_params", None)  # TEMP until the rules package lands
-    params = resolve(rule, getattr(scenario, "rule_params", {}) or {}) if resolve else {}
+    # The loader checked the [rule] table against every rule of the scenario; this rule takes
+    # the parameters it declares.
+    params = rules.resolve_params(rule, scenario.rule_params, strict=False)
     cfgs = []
     for i in range(1, scenario.n_agents + 1):
         cfgs.append(AgentConfig(
@@ -203,6 +204,7 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
     The MCAP file is finished, with its summary and an error record, even when the run fails;
     the error is then re-raised (a `RunError` names the agent at fault in ``agent``).
     """
+    rules.load_plugins()
     rule_cls = rules.get_rule(rule)
     path = Path(options.path) if options.path is not None else log_path(options.out_dir, scenario, rule)
     conditions = tuple(rule_cls.conditions)

@@ -207,20 +207,29 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
     > 1 runs that many in-process runs at once in forked worker processes (one per core is what a
     run can use); the rows, their order and the logs are the same as with ``jobs = 1``.
     """
-    from agent.rules import get_rule
+    from agent.rules import RuleError, get_rule, load_plugins
 
     from .design import design, require_runnable
     from .scenario import load_scenario
 
     params = dict(params or {})
-    for r in rules:
-        get_rule(r)
+    try:
+        load_plugins()
+        for r in rules:
+            get_rule(r)
+    except RuleError as exc:
+        raise ScenarioError([("--rules", ",".join(rules), str(exc))], "--rules") from None
     if jobs < 1:
         raise ScenarioError([("--jobs", jobs, "expected an integer >= 1")], "--jobs")
     if jobs > 1 and transport != "inprocess":
         raise ScenarioError([("--jobs", jobs, "expected 1 with --transport zenoh (runs over Zenoh "
                               "already use every core; parallel runs would only share them)")], "--jobs")
     base = load_scenario(source, horizon=horizon)
+    from agent.rules import param_problems
+
+    problems = param_problems(rules, base.rule_params)
+    if problems:
+        raise ScenarioError(problems, "--rules")
     sw = Sweep(base.name, base.horizon, transport, list(rules), list(seeds), params)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -59,7 +59,7 @@ def _rules(arg: str | None, scenario) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agent.rules import get_rule
+    from agent.rules import RuleError, get_rule
 
     from .. import report, simulation
     from ..design import design, require_runnable
@@ -70,7 +70,10 @@ def run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario, **overrides)
     rules = _rules(args.rule, sc)
     for r in rules:
-        get_rule(r)  # checked by the scenario already; a plugin may have gone since
+        try:
+            get_rule(r)  # checked by the scenario already; a plugin may have gone since
+        except RuleError as exc:
+            raise ScenarioError([("--rule", r, str(exc))], "--rule") from None
     if args.launch == "none" and len(rules) > 1:
         raise ScenarioError([("--rule", "both", "one rule with --launch none (the agents "
                               "you start serve one run)")], "command line")

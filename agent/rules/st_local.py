@@ -27,6 +27,9 @@ are skipped; the others are subdivided with the same bound, down to sub-ns cells
 method finds the root. E on the coarse grid comes from powers of one exact matrix exponential
 (no eigendecomposition: A - GC is defective); inside a cell E(s_k + u) = e^{Fu} E(s_k) is its
 Taylor polynomial of a degree that makes the truncation below 1e-17 relative.
+
+Its parameter ``scan_step`` (the coarse grid step of that search, default `SCAN_STEP`) changes
+the cost of the search, not its result: the crossing is the same to round-off (~1e-12 s).
 """
 
 from __future__ import annotations
@@ -35,13 +38,16 @@ import math
 
 import numpy as np
 
-from . import triggering as trg
-from .config import AgentConfig
+from .. import triggering as trg
+from ..config import AgentConfig
+from . import Decision, EventContext, Param, Rule, register
+from .st import phi1_T1, st_norms
 
 #: The condition name of the local output-error watch (the local counterpart of (14)).
 COND_14L = "14L"
 
-#: Coarse scan step in seconds (capped at 0.01 / ||A - GC||) and cells of the precomputed grid.
+#: Default coarse scan step in seconds (the parameter ``scan_step``; capped at 0.01 / ||A - GC||)
+#: and cells of the precomputed grid.
 SCAN_STEP = 2e-6
 CHUNK_CELLS = 5000
 #: Cells of the first chunk of a search (each next chunk doubles, up to CHUNK_CELLS).
@@ -217,12 +223,13 @@ class LocalCrossing:
 _CROSSINGS: dict[tuple, LocalCrossing] = {}
 
 
-def crossing_for(cfg: AgentConfig) -> LocalCrossing:
-    """The (shared) `LocalCrossing` of an agent's (A, G, C): in-process agents build it once."""
-    key = (cfg.A.tobytes(), cfg.C.tobytes(), cfg.G.tobytes(), cfg.A.shape, cfg.C.shape)
+def crossing_for(cfg: AgentConfig, step: float = SCAN_STEP) -> LocalCrossing:
+    """The (shared) `LocalCrossing` of an agent's (A, G, C) and scan step: in-process agents
+    build it once."""
+    key = (cfg.A.tobytes(), cfg.C.tobytes(), cfg.G.tobytes(), cfg.A.shape, cfg.C.shape, float(step))
     lc = _CROSSINGS.get(key)
     if lc is None:
-        lc = _CROSSINGS[key] = LocalCrossing(cfg.A, cfg.C, cfg.G)
+        lc = _CROSSINGS[key] = LocalCrossing(cfg.A, cfg.C, cfg.G, step=step)
     return lc
 
 
@@ -230,3 +237,37 @@ def local_threshold(p: np.ndarray, mu_e: float, mu_E: float) -> float:
     """mu_E ||p_i(t_k)|| / (1 + mu_e): (14) with the lower bound (39) of ||p_i(t)||."""
     return mu_E * trg.norm(p) / (1.0 + mu_e)
 
+
+
+@register
+class SelfTriggeredLocal(Rule):
+    """Self-triggered T1 (56) with clamp (50); instead of T2 (59), the first crossing of the local
+    watch ||eps_i(t) - eps_i(t_k)|| >= mu_E ||p_i(t_k)|| / (1 + mu_e) ("14L"), computed exactly at
+    t_k from E_i(t_k), since E' = (A - GC) E needs no neighbour (see this module's docstring).
+
+    t_{k+1} = t_k + min(T1, T_local); attributed to (55) if T1 <= T_local, else "14L".
+    """
+
+    name = "st-local"
+    mode = "scheduled"
+    conditions = (trg.COND_55, COND_14L)
+    params = (
+        Param("scan_step", SCAN_STEP, float, lo=0.0, lo_open=True,
+              doc="coarse scan step in seconds of the first-crossing search (capped at 0.01 / ||A - GC||)"),
+    )
+
+    def __init__(self, cfg: AgentConfig) -> None:
+        super().__init__(cfg)
+        self.norms = st_norms(cfg)
+        self.crossing = crossing_for(cfg, self.rule_params["scan_step"])
+
+    def next_instant(self, ctx: EventContext) -> Decision:
+        cfg = self.cfg
+        phi1, _, T1 = phi1_T1(cfg, self.norms, ctx)
+        # Nothing beyond the horizon matters; T1 caps the scan (the event comes at T1 anyway).
+        cap = min(T1, (cfg.horizon_ns - ctx.t_ns) / 1e9)
+        s = self.crossing.first(ctx.E, ctx.eps, local_threshold(ctx.p, cfg.mu_e, cfg.mu_E), cap)
+        T_local = math.inf if s is None else s
+        if T1 <= T_local:
+            return Decision(T1, trg.COND_55, {"T1": T1, "T_local": T_local, "phi1": phi1})
+        return Decision(T_local, COND_14L, {"T1": T1, "T_local": T_local, "phi1": phi1})

@@ -1,0 +1,44 @@
+"""The rule ``st``: the paper's self-triggered rule (49) (Theorem 3), and what ``st-local`` shares.
+
+Its thresholds come from the scenario's ``[thresholds]`` table (through `AgentConfig`); it has no
+rule parameters.
+"""
+
+from __future__ import annotations
+
+from .. import triggering as trg
+from ..config import AgentConfig
+from . import Decision, EventContext, Rule, register
+
+
+def st_norms(cfg: AgentConfig) -> trg.StNorms:
+    """The matrix norms of Phi_1 (49) and T2 (59), from the design."""
+    return trg.StNorms(cfg.norm_A, cfg.norm_AGC, cfg.norm_aBBP, cfg.norm_G)
+
+
+def phi1_T1(cfg: AgentConfig, norms: trg.StNorms, ctx: EventContext) -> tuple[float, float, float]:
+    """(Phi_1 (49) with clamp (50), ||p_i||, T1 (56)) at an event: what both self-triggered rules use."""
+    phi1 = trg.phi_1(ctx.p, ctx.eps, ((w, p_j, e_j) for _, w, p_j, e_j in ctx.neighbours),
+                     cfg.kappa, norms)
+    n_p = trg.norm(ctx.p)
+    return phi1, n_p, trg.st_T1(n_p, phi1, cfg.mu_e, cfg.norm_A)
+
+
+@register
+class SelfTriggered(Rule):
+    """The paper's self-triggered rule (49): t_{k+1} = t_k + min(T1 (56), T2 (59)), clamp (50)."""
+
+    name = "st"
+    mode = "scheduled"
+    conditions = (trg.COND_55, trg.COND_58)
+
+    def __init__(self, cfg: AgentConfig) -> None:
+        super().__init__(cfg)
+        self.norms = st_norms(cfg)
+
+    def next_instant(self, ctx: EventContext) -> Decision:
+        cfg = self.cfg
+        phi1, n_p, T1 = phi1_T1(cfg, self.norms, ctx)
+        T2 = trg.st_T2(n_p, trg.norm(ctx.eps), cfg.mu_e, cfg.mu_E, cfg.norm_AGC)
+        s = trg.st_schedule(T1, T2)
+        return Decision(s.dt, s.condition, {"T1": T1, "T2": T2, "phi1": phi1})
