@@ -18,6 +18,7 @@ which here is the CLI or pytest.)
 
 from __future__ import annotations
 
+import logging
 import os
 import select
 import signal
@@ -43,7 +44,7 @@ def _child(endpoint: str, run: str, agent_id: int, timeout: float) -> None:
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     except BaseException as exc:  # noqa: BLE001 - report, then leave without the parent's atexit
-        print(f"agent {agent_id}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        logging.getLogger(__name__).error(f"agent {agent_id}: {type(exc).__name__}: {exc}")
     finally:
         try:
             sys.stderr.flush()

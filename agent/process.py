@@ -10,6 +10,7 @@ It never reads wall-clock time for the model; timeouts only guard against dead p
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import queue
 import signal
@@ -21,6 +22,14 @@ from . import keys, wire
 from .errors import AgentError, NeighbourError, WireError
 from .runtime import Runtime
 from . import trace
+
+log = logging.getLogger(__name__)
+
+
+def _setup_logging() -> None:
+    """An agent process reports on its stderr (the orchestrator's terminal), once."""
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
 
 #: How often an idle agent checks that its router is still there (wall clock, never the model).
 ROUTER_CHECK_S = 0.5
@@ -92,7 +101,7 @@ class ZenohNet:
                 if r.sender != j or r.t_ns != t_ns:
                     raise WireError(f"reply from agent {r.sender} at {r.t_ns} ns")
             except WireError as exc:
-                print(f"agent {self.id}: dropped a reply on agent {j}'s key: {exc}", file=sys.stderr)
+                log.warning(f"agent {self.id}: dropped a reply on agent {j}'s key: {exc}")
                 continue
             if j in out and out[j] != data:
                 raise AgentError(f"agent {self.id}: two different valid replies from neighbour {j} "
@@ -110,7 +119,7 @@ class ZenohNet:
                 query.reply(query.key_expr, rt.core.serve(payload))
                 trace.mark("s1", self.id)
             except AgentError as exc:
-                print(f"agent {self.id}: rejected a state query: {exc}", file=sys.stderr)
+                log.warning(f"agent {self.id}: rejected a state query: {exc}")
                 query.reply_err(str(exc).encode())
 
     # -- monitored rules: publications
@@ -131,13 +140,12 @@ class ZenohNet:
             if m.sender != j:
                 raise WireError(f"estimate on agent {j}'s key claims sender {m.sender}")
         except WireError as exc:
-            print(f"agent {self.id}: dropped a publication: {exc}", file=sys.stderr)
+            log.warning(f"agent {self.id}: dropped a publication: {exc}")
             return
         with self._cond:
             key = (m.t_ns, j)
             if m.t_ns < self._now:
-                print(f"agent {self.id}: dropped a stale estimate of agent {j} for {m.t_ns} ns",
-                      file=sys.stderr)
+                log.warning(f"agent {self.id}: dropped a stale estimate of agent {j} for {m.t_ns} ns")
                 return
             seen = self._inbox.get(key)
             if seen is not None and seen != data:
@@ -184,10 +192,11 @@ def serve(connect: str, run: str, agent_id: int, timeout: float = 10.0) -> int:
     """
     from .rules import load_plugins
 
+    _setup_logging()
     try:
         load_plugins()  # the rules of $FORMATION_COSIM_RULES, before Init names one of them
     except AgentError as exc:
-        print(f"agent {agent_id}: {exc}", file=sys.stderr)
+        log.error(f"agent {agent_id}: {exc}")
         return 1
     prof_dir = os.environ.get("FORMATION_COSIM_PROFILE")
     if prof_dir:
@@ -211,7 +220,7 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
         reason = str(exc).split("  at /", 1)[0]
-        print(f"agent {agent_id}: cannot connect to {connect}: {reason}", file=sys.stderr)
+        log.error(f"agent {agent_id}: cannot connect to {connect}: {reason}")
         return 1
     net = ZenohNet(session, run, agent_id, timeout)
     rt = Runtime(agent_id, run, net)
@@ -248,11 +257,11 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
                 query = commands.get(timeout=ROUTER_CHECK_S)
             except queue.Empty:
                 if not session.info.routers_zid():
-                    print(f"agent {agent_id}: the router is gone; exiting", file=sys.stderr)
+                    log.error(f"agent {agent_id}: the router is gone; exiting")
                     return 1
                 continue
             if query is None:
-                print(f"agent {agent_id}: the orchestrator of run {run} is gone; exiting", file=sys.stderr)
+                log.error(f"agent {agent_id}: the orchestrator of run {run} is gone; exiting")
                 return 1
             trace.mark("c1", agent_id)
             with query:
@@ -272,7 +281,7 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
             try:
                 step()
             except Exception as exc:  # noqa: BLE001 - leaving anyway
-                print(f"agent {agent_id}: while leaving: {type(exc).__name__}: {exc}", file=sys.stderr)
+                log.warning(f"agent {agent_id}: while leaving: {type(exc).__name__}: {exc}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,7 +1,7 @@
 """The paper's trigger rules as pure functions over numpy vectors (equation numbers are the paper's).
 
 - combined measurement p_i (2),
-- the event-triggered conditions (13) and (14) in both readings of (14) (DESIGN.md),
+- the event-triggered conditions (13) and (14) in both readings of (14) (docs/paper.md),
 - the self-triggered instants T1 (56) and T2 (59), with the clamp (50) applied to the vector p_j.
 
 Nothing here knows about processes, time units or the wire; the agent core calls these.
@@ -52,7 +52,7 @@ class EtVerdict:
 
     @property
     def condition(self) -> str | None:
-        """The condition an event is attributed to: (13) when both fire at once (DESIGN.md)."""
+        """The condition an event is attributed to: (13) when both fire at once (docs/paper.md)."""
         if self.fired_13:
             return COND_13
         if self.fired_14:
@@ -110,7 +110,7 @@ def phi_1(p_i: np.ndarray, eps_i: np.ndarray, neighbours: Iterable[tuple[float, 
     """Phi_1 of (49)/(52): ||A|| ||p_i|| + sum_j w_ij (||aBB^TP|| ||p_i - p_j|| + ||G|| ||eps_i - eps_j||).
 
     ``neighbours`` yields (w_ij, p_j, eps_j): p_j as j holds it in its control, clamped by (50),
-    and eps_j at its current value (DESIGN.md, "ST, what neighbour j reports").
+    and eps_j at its current value (docs/paper.md, "What a neighbour reports").
     """
     total = nm.norm_A * norm(p_i)
     for w, p_j, eps_j in neighbours:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import signal
 import sys
 import threading
@@ -42,7 +43,36 @@ def _parser() -> tuple[argparse.ArgumentParser, dict]:
         mod = importlib.import_module(f"orchestrator.commands.{name}")
         mod.add_parser(sub)
         modules[name] = mod
+        verbosity = sub.choices[name].add_argument_group("log output")
+        verbosity.add_argument("-v", "--verbose", action="count", default=0,
+                               help="more log output (-v: debug)")
+        verbosity.add_argument("-q", "--quiet", action="count", default=0,
+                               help="less log output (-q: warnings and errors only, -qq: errors)")
     return p, modules
+
+
+class _Formatter(logging.Formatter):
+    """``warning: ...`` for warnings and errors, the bare message below (as a CLI prints)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        msg = super().format(record)
+        return f"{record.levelname.lower()}: {msg}" if record.levelno >= logging.WARNING else msg
+
+
+def setup_logging(verbose: int = 0, quiet: int = 0) -> None:
+    """Log records of the library to stderr: info by default, -v debug, -q warnings, -qq errors."""
+    level = {-2: logging.ERROR, -1: logging.WARNING, 0: logging.INFO}.get(
+        max(-2, verbose - quiet), logging.DEBUG)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Formatter("%(message)s"))
+    root = logging.getLogger()
+    for h in [h for h in root.handlers if getattr(h, "_formation_cosim", False)]:
+        root.removeHandler(h)
+    handler._formation_cosim = True  # type: ignore[attr-defined]
+    root.addHandler(handler)
+    root.setLevel(max(level, logging.WARNING))  # other libraries: warnings and errors only
+    for name in ("orchestrator", "agent"):
+        logging.getLogger(name).setLevel(level)
 
 
 class Terminated(BaseException):
@@ -56,6 +86,7 @@ def _on_sigterm(signum: int, frame: object) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser, modules = _parser()
     args = parser.parse_args(argv)
+    setup_logging(getattr(args, "verbose", 0), getattr(args, "quiet", 0))
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)

@@ -26,7 +26,7 @@ def settling_time(t: np.ndarray, D: np.ndarray, level: float) -> float | None:
 
 
 def settling_report(t: np.ndarray, D: np.ndarray) -> dict:
-    """Settling times at 5 % and 2 % of D(0) and of the peak of D (DESIGN.md, "Settling time")."""
+    """Settling times at 5 % and 2 % of D(0) and of the peak of D (docs/paper.md, "Settling time")."""
     if t.size == 0:
         return {}
     D0, peak = float(D[0]), float(np.max(D))

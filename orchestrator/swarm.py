@@ -13,6 +13,7 @@ every agent's decoded `Report`; any agent error, death or silence raises `RunErr
 
 from __future__ import annotations
 
+import logging
 import os
 import queue
 import secrets
@@ -31,6 +32,8 @@ from agent.runtime import Collect, Runtime
 from agent import trace
 
 from .errors import RunError
+
+log = logging.getLogger(__name__)
 
 
 def new_run_id() -> str:
@@ -383,9 +386,9 @@ class ZenohSwarm:
         if self.launcher == "fork":
             self._launcher = Launcher(env, self.start_timeout)
         elif self.launcher == "none":
-            print(f"run {self.run}: waiting for {len(configs)} agents to connect to {self.endpoint}; "
-                  f"start each with\n  python -m agent --connect {self.endpoint} --run {self.run} "
-                  f"--id I --timeout {agent_timeout:g}\nfor I in 1..{len(configs)}", file=sys.stderr, flush=True)
+            log.warning(f"run {self.run}: waiting for {len(configs)} agents to connect to "
+                        f"{self.endpoint}; start each with\n  python -m agent --connect {self.endpoint} "
+                        f"--run {self.run} --id I --timeout {agent_timeout:g}\nfor I in 1..{len(configs)}")
         for cfg in configs:
             if self.launcher == "none":
                 continue
