@@ -1,4 +1,4 @@
-"""`bench --quick` runs end to end and reports every field (issue 6, item 1).
+"""`bench --quick` runs end to end and reports every field.
 
 No timing is asserted: the figures depend on the machine and its load. The checks are that every
 section and every figure is there, that measured figures are finite numbers with
@@ -166,7 +166,7 @@ def test_table_has_every_section(result):
     text = bench.format_report(result[0])
     for head in ("(a) raw Zenoh", "(b) paper scenario, ST", "(f) one ST event over Zenoh",
                  "no event can take less than", "(c) agent start-up", "(d) paper scenario, ET",
-                 "(e) scale", "against events", "targets (issue 6)"):
+                 "(e) scale", "against events", "targets\n"):
         assert head in text
 
 
@@ -192,3 +192,12 @@ def _exit(argv):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     return exc.value.code
+
+
+def test_stat_and_helper_usage(capsys):
+    assert bench.stat([3.0, None, 1.0, float("nan"), 2.0]) == {"median": 2.0, "min": 1.0, "max": 3.0, "n": 3}
+    assert bench.stat([])["n"] == 0
+    from orchestrator.bench.__main__ import main as helper_main
+
+    assert helper_main(["--echo"]) == 2
+    assert "usage: python -m orchestrator.bench" in capsys.readouterr().err

@@ -6,7 +6,7 @@ import argparse
 import json
 
 EXAMPLES = """examples:
-  python -m orchestrator bench --quick             # about 30 s: every figure, small sizes
+  python -m orchestrator bench --quick             # about 20 s on 2 idle cores: every figure, small sizes
   python -m orchestrator bench --repeat 3          # 2-4 minutes: N = 8, 32, 64 (+128 in-process)
   python -m orchestrator bench --sizes 8,32 --json > bench.json
   python -m orchestrator bench --full              # N = 128 over Zenoh too
@@ -15,7 +15,7 @@ Sections: (a) raw Zenoh round trips and 3-neighbour fan-out, with their CPU time
 scenario under ST over Zenoh and in-process (cost per event against (a), CPU time per event and
 the floor it sets, the in-process floor of records and wire messages), (f) one ST event over
 Zenoh step by step (traced), (c) agent start-up and memory per agent, (d) ET cost per monitoring
-check, (e) scale: ST against N and against the number of events.
+check, (e) scale: ST against N and against the number of events; then the targets.
 Figures are medians over --repeat runs with their spread [min-max]; progress goes to stderr.
 """
 
@@ -40,17 +40,20 @@ def _positive(text: str) -> int:
     return k
 
 
-def add_parser(sub) -> None:
-    b = sub.add_parser("bench", help="measure the co-simulation's costs against raw Zenoh on this machine",
-                       description="Measure, in one run and side by side: raw Zenoh latencies, the paper "
-                                   "scenario's cost per event (ST, Zenoh and in-process) and what bounds "
-                                   "it (CPU time, floors, the steps of an event), agent start-up and "
-                                   "memory, the ET cost per check, and how wall time grows with N and "
-                                   "with the number of events.",
-                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+HELP = "measure the co-simulation's costs against raw Zenoh on this machine"
+DESCRIPTION = ("Measure, in one run and side by side: raw Zenoh latencies, the paper scenario's cost "
+               "per event (ST, Zenoh and in-process) and what bounds it (CPU time, floors, the steps "
+               "of an event), agent start-up and memory, the ET cost per check, and how wall time "
+               "grows with N and with the number of events.")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    b = sub.add_parser("bench", help=HELP, description=DESCRIPTION, epilog=EXAMPLES,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     b.add_argument("--repeat", type=_positive, default=1, help="repeat each figure K times (default 1)")
     b.add_argument("--quick", action="store_true",
-                   help="short horizons, fewer samples, N = 8 and 16 (a smoke run)")
+                   help="short horizons, fewer samples, N = 8 and 16: a smoke run of every figure, "
+                        "about 20 s on 2 idle cores")
     b.add_argument("--sizes", type=_sizes, default=None,
                    help="agent counts for start-up and scale (default 8,32,64; --quick: 8,16)")
     b.add_argument("--samples", type=_positive, default=None,
