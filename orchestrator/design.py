@@ -27,6 +27,7 @@ import numpy as np
 import scipy.linalg
 
 from orchestrator.errors import ScenarioError
+from orchestrator.lti import fmt_complex, obsv, rank, uncontrollable_modes
 from orchestrator.scenario import Scenario
 
 __all__ = ["Check", "Design", "care", "design", "format_report", "require_runnable"]
@@ -179,9 +180,7 @@ def _n2(M) -> float:
 def _fmt_c(z: complex) -> str:
     # 4 significant digits: a defective eigenvalue (the paper's double -10) is only computed to
     # about sqrt(eps) relative accuracy, and printing -9.99996 would suggest a distinct pole
-    if abs(z.imag) < 1e-4 * max(1.0, abs(z.real)):
-        return f"{z.real:.4g}"
-    return f"{z.real:.4g}{z.imag:+.4g}j"
+    return fmt_complex(z, digits=4, real_tol=1e-4)
 
 
 def _exp_peak(M: np.ndarray) -> tuple[float, float]:
@@ -340,16 +339,14 @@ def _checks(s, P, AGC, eig_AGC, norm_AGC, peak, peak_t, lam2, lamN, a_max, M1, M
         f"N = {g.n}, {len(g.edges)} edges, {len(g.components())} component(s), "
         f"lambda_2 = {lam2:.4f}")
 
-    bad = [z for z in np.linalg.eigvals(A)
-           if z.real >= -1e-12 and np.linalg.matrix_rank(np.hstack([A - z * np.eye(n), B])) < n]
+    bad = uncontrollable_modes(A, B)
     add("Assumption 2: (A, B) stabilisable", "Assumption 2", not bad,
         "PBH rank test on the eigenvalues of A with Re >= 0: "
         + ("all controllable" if not bad else "uncontrollable " + ", ".join(map(_fmt_c, bad))))
-    O = np.vstack([C @ np.linalg.matrix_power(A, k) for k in range(n)])
-    r = int(np.linalg.matrix_rank(O))
+    r = rank(obsv(A, C))
     add("Assumption 2: (C, A) observable", "Assumption 2", r == n,
         f"rank of the observability matrix = {r} (n = {n})")
-    rc = int(np.linalg.matrix_rank(C))
+    rc = rank(C)
     add("C full row rank", "(1)", rc == C.shape[0], f"rank C = {rc}, q = {C.shape[0]}")
 
     hurwitz = max(z.real for z in eig_AGC) < 0

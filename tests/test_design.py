@@ -170,3 +170,70 @@ def test_missing_optional_parameters_are_n_a():
     assert d.omega_3 is not None and d.omega_4 is not None
     assert d.check("(30) range of a").held is None and d.check("m1 range").held is None
     assert "[n/a]" in format_report(d)
+
+
+# ---- the linear-system helpers (orchestrator.lti) against hand-derived values -------------
+
+def test_pbh_finds_the_unobservable_eigenvalue():
+    from orchestrator.lti import is_observable, obsv, rank, unobservable_modes
+
+    # eig A = -1, -2; the eigenvector (1, -1) of -1 has C v = 0: [A + I; C] has rank 1
+    A = np.array([[0.0, 1.0], [-2.0, -3.0]])
+    C = np.array([[1.0, 1.0]])
+    np.testing.assert_array_equal(obsv(A, C), [[1, 1], [-2, -2]])  # [C; CA]
+    assert rank(obsv(A, C)) == 1 and not is_observable(A, C)
+    assert unobservable_modes(A, C) == pytest.approx([-1.0])
+    assert unobservable_modes(A, C, unstable_only=True) == []
+    C2 = np.array([[1.0, 0.0]])
+    assert is_observable(A, C2) and unobservable_modes(A, C2) == []
+
+
+def test_pbh_finds_the_uncontrollable_eigenvalue():
+    from orchestrator.lti import is_stabilisable, uncontrollable_modes
+
+    B = np.array([[0.0], [1.0]])
+    unstable = np.diag([1.0, -1.0])   # the mode 1 has no input and is unstable
+    assert uncontrollable_modes(unstable, B) == pytest.approx([1.0])
+    assert not is_stabilisable(unstable, B)
+    stable = np.diag([-1.0, 1.0])     # the mode -1 has no input and decays
+    assert uncontrollable_modes(stable, B) == [] and is_stabilisable(stable, B)
+    assert uncontrollable_modes(stable, B, unstable_only=False) == pytest.approx([-1.0])
+
+
+def test_place_observer_by_hand():
+    from orchestrator.lti import char_poly, place_observer, places_poles, sorted_eigvals
+
+    # A - GC = [[-g1, 1], [-g2, 0]]: det(sI - (A - GC)) = s^2 + g1 s + g2 = (s + 2)(s + 3)
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    C = np.array([[1.0, 0.0]])
+    G = place_observer(A, C, [-2, -3])
+    np.testing.assert_allclose(G, [[5.0], [6.0]], rtol=1e-12)
+    np.testing.assert_allclose(char_poly(A - G @ C), [1.0, 5.0, 6.0], rtol=1e-12)
+    assert sorted_eigvals(A - G @ C) == pytest.approx((-3.0, -2.0))
+    assert places_poles(A - G @ C, [-3, -2]) and not places_poles(A - G @ C, [-2, -2])
+    # the paper's G places (s + 9)(s + 10)^2, a repeated pole
+    Ap = np.array([[1.0, 0, 0], [0, 2, 0], [-2, 0, 1]])
+    Cp = np.array([[0.0, 1, 1]])
+    Gp = place_observer(Ap, Cp, [-9, -10, -10])
+    np.testing.assert_allclose(Gp, [[605], [1584], [-1551]], rtol=1e-9)
+    assert places_poles(Ap - Gp @ Cp, [-9, -10, -10])
+    # complex poles with two outputs: eig(A - GC) are the requested ones
+    A3 = np.array([[0, 1, 0], [0, 0, 1], [-1, -2, -3.0]])
+    C3 = np.array([[1, 0, 0], [0, 1, 0.0]])
+    want = np.array([-4, -3 + 2j, -3 - 2j])
+    G3 = place_observer(A3, C3, want)
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(A3 - G3 @ C3)),
+                               np.sort_complex(want), atol=1e-8)
+    with pytest.raises(ValueError, match="not observable"):
+        place_observer(np.diag([1.0, 2.0]), np.array([[1.0, 0.0]]), [-1, -2])
+
+
+def test_fmt_complex_and_rank():
+    from orchestrator.lti import fmt_complex, rank
+
+    assert fmt_complex(-9.0) == "-9" and fmt_complex(complex(-1, 2)) == "-1+2j"
+    assert fmt_complex(complex(-1.5, -0.25)) == "-1.5-0.25j"
+    assert fmt_complex(-9.99996) == "-9.99996"
+    assert fmt_complex(complex(-9.99996, 1e-5), digits=4, real_tol=1e-4) == "-10"
+    assert fmt_complex(complex(-9.99996, 1e-5)) == "-9.99996+1e-05j"
+    assert rank(np.array([[0, 1, 1], [0, 2, 2.0]])) == 1 and rank(np.eye(3)) == 3

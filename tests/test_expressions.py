@@ -184,3 +184,23 @@ def test_every_function_is_callable():
     for name, (_, lo, _hi) in FUNCTIONS.items():
         args = ", ".join(["0.5"] * lo)
         assert math.isfinite(parse(f"{name}({args})").evaluate(0, 1, 1))
+
+
+def test_to_sympy_walks_the_tree():
+    """orchestrator.formation.to_sympy builds the sympy expression from the parsed tree (no
+    text is given to sympy); the constant power that would overflow is refused."""
+    import sympy
+
+    from orchestrator.formation import derive_h_dot, to_sympy
+
+    sym, t = to_sympy(parse("5*cos(t + (i-1)*pi/4) + 2**3 - abs(t)/N"))
+    i = sympy.Symbol("i", integer=True, positive=True)
+    N = sympy.Symbol("N", integer=True, positive=True)
+    want = 5 * sympy.cos(t + (i - 1) * sympy.pi / 4) + 8 - sympy.Abs(t) / N
+    assert sympy.simplify(sym - want) == 0
+    with pytest.raises(ExpressionError, match="overflows"):
+        to_sympy(parse("9**9**9 * t"))
+    with pytest.raises(ExpressionError, match="divides by zero"):
+        to_sympy(parse("t/0"))
+    d = derive_h_dot(parse("t**2 * sin(t)"))
+    assert d.evaluate(0.5, 1, 1) == pytest.approx(2 * 0.5 * math.sin(0.5) + 0.25 * math.cos(0.5))

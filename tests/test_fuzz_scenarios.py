@@ -1,4 +1,4 @@
-"""Fuzzed scenarios (issue 5, item 6).
+"""Fuzzed scenarios.
 
 Every case is the built-in paper scenario with one (or a few) fields broken, written to a TOML
 file and loaded from it, so each case has a known bad field. Each must give a ScenarioError whose
@@ -7,7 +7,9 @@ inprocess`) and must exit 2 with a one-line ``error:`` first line and no traceba
 expressions must never run: they would create a marker file, set an environment variable or call
 os.system, and an audit hook watches for exec / os.system / subprocess while loading.
 
-At the end, ``test_at_least_500_bad_files`` checks how many bad files the run generated.
+At the end, ``test_every_table_was_named`` checks that the refusals of the run named a field of
+every table of the file (a generator that stopped producing cases for a table, or a loader that
+stopped naming its fields, fails it).
 """
 
 from __future__ import annotations
@@ -59,8 +61,10 @@ def _remove_the_files():
     shutil.rmtree(WORK, ignore_errors=True)
 
 
-#: How many bad files each generating test wrote (test_at_least_500_bad_files sums them).
+#: How many bad files each generating test wrote.
 GENERATED: dict[str, int] = {}
+#: The fields named by the refusals so far (test_every_table_was_named reads them).
+NAMED: set[str] = set()
 
 
 # ---- a tiny TOML writer ---------------------------------------------------------------------
@@ -133,6 +137,7 @@ def expect_refusal(path: Path, want: tuple[str, ...], **overrides) -> ScenarioEr
     exc = info.value
     assert names_field(exc, want), f"expected a problem at {want}; got:\n{exc}"
     assert "Traceback" not in str(exc)
+    NAMED.update(f for f, _, _ in exc.problems)
     return exc
 
 
@@ -317,12 +322,13 @@ def _is_num(x) -> bool:
 @st.composite
 def bad_enum(draw) -> Case:
     d = base()
-    field = draw(st.sampled_from(["run.strategy", "run.reading_14", "initial.seed", "name",
-                                  "description"]))
-    if field == "run.strategy":
+    field = draw(st.sampled_from(["run.rule", "run.strategy", "run.reading_14", "initial.seed",
+                                  "name", "description"]))
+    if field in ("run.rule", "run.strategy"):  # run.strategy: the former name of run.rule
         v = draw(st.one_of(st.sampled_from(["", "ST", "event", "st,et", "all"]), st.integers(),
                            st.booleans(), st.lists(st.just("st"), max_size=2)))
-        d["run"]["strategy"] = v
+        d["run"].pop("strategy", None)
+        d["run"][field.split(".")[1]] = v
     elif field == "run.reading_14":
         v = draw(st.one_of(st.sampled_from(["", "Stale", "literally", "14"]), st.floats(),
                            st.booleans()))
@@ -592,7 +598,7 @@ SECTIONS = ("model", "observer", "control", "thresholds", "graph", "formation", 
 KNOWN = {"name", "description", *SECTIONS, "A", "B", "C", "G", "poles", "alpha", "beta", "gamma",
          "kappa", "mu_e", "mu_E", "a", "tau", "sigma", "m1", "m2", "n", "edges", "family",
          "chords", "step", "seed", "max_degree", "extra_edges", "h", "h_dot", "v", "x", "x_hat",
-         "horizon", "strategy", "monitor_period", "reading_14", "record_period"}
+         "horizon", "rule", "strategy", "monitor_period", "reading_14", "record_period"}
 
 
 @st.composite
@@ -644,8 +650,48 @@ def bad_combination(draw) -> Case:
     return d, tuple(fields), f"{fields}"
 
 
+#: Parameters of the built-in rules (declared by the rules package) and refused values.
+RULE_PARAMS = {"st-local": {"scan_step": st.one_of(not_positive(), NON_FINITE, st.booleans(),
+                                                   st.text(max_size=3))}}
+
+
+@st.composite
+def bad_rule_table(draw) -> Case:
+    """The [rule] table: not a table, a value that is not a scalar, a key no rule of the run
+    declares, a value the rule refuses; and run.rule given together with run.strategy."""
+    d = base()
+    kind = draw(st.sampled_from(["not_table", "not_scalar", "both_names", "unknown_key",
+                                 "bad_value"]))
+    if kind == "not_table":
+        d["rule"] = draw(st.one_of(st.integers(), st.text(max_size=4), st.booleans(),
+                                   st.lists(st.integers(), min_size=1, max_size=2)))
+        return d, ("rule",), f"rule = {d['rule']!r}"
+    if kind == "both_names":
+        d["run"]["rule"] = draw(st.sampled_from(["st", "et", "both"]))
+        d["run"]["strategy"] = draw(st.sampled_from(["st", "et", "both", "fast"]))
+        return d, ("run.rule",), f"run.rule and run.strategy: {d['run']}"
+    key = draw(st.from_regex(r"[a-z][a-z0-9_]{0,10}", fullmatch=True))
+    if kind == "not_scalar":
+        value = draw(st.one_of(st.lists(st.floats(0, 1), max_size=3), st.just({"x": 1}),
+                               st.just([[1, 2]])))
+        d["rule"] = {key: value}
+        return d, (f"rule.{key}",), f"rule.{key} = {value!r}"
+    if kind == "unknown_key":
+        assume(key != "scan_step")
+        d["run"]["strategy"] = draw(st.sampled_from(["st", "et", "both", "st-local"]))
+        d["rule"] = {key: draw(st.one_of(st.floats(0, 1), st.integers(), st.booleans()))}
+        return d, (f"rule.{key}",), f"unknown rule.{key} for {d['run']['strategy']}"
+    rule = draw(st.sampled_from(sorted(RULE_PARAMS)))
+    key = draw(st.sampled_from(sorted(RULE_PARAMS[rule])))
+    value = draw(RULE_PARAMS[rule][key])
+    d["run"].pop("strategy", None)
+    d["run"]["rule"] = rule
+    d["rule"] = {key: value}
+    return d, (f"rule.{key}",), f"rule.{key} = {value!r} for {rule}"
+
+
 BAD = st.one_of(bad_scalar(), bad_enum(), bad_matrix(), bad_system(), bad_graph(),
-                bad_formation(), bad_structure())
+                bad_formation(), bad_structure(), bad_rule_table())
 
 
 # ---- the tests ------------------------------------------------------------------------------
@@ -821,6 +867,12 @@ def valid_mutation(draw) -> tuple[dict, dict]:
         del d["observer"]["G"]
         d["observer"]["poles"] = sorted(draw(st.lists(st.floats(-20, -1), min_size=3,
                                                        max_size=3, unique=True)))
+    if draw(st.booleans()):
+        key = draw(st.sampled_from(["rule", "strategy"]))  # strategy: the former name
+        d["run"].pop("strategy", None)
+        d["run"][key] = expect["rule"] = draw(st.sampled_from(["et", "st", "st-local", "both"]))
+        if expect["rule"] == "st-local" and draw(st.booleans()):
+            d["rule"] = {"scan_step": draw(st.floats(1e-9, 1e-3))}
     return d, expect
 
 
@@ -834,6 +886,7 @@ def test_valid_mutations_load(case):
     for k, v in expect.items():
         assert getattr(sc, k) == v, k
     assert sc.x0.shape == (sc.n_agents, 3)
+    assert dict(sc.rule_params) == data.get("rule", {})
 
 
 def test_the_watch_sees_code_that_runs():
@@ -1018,19 +1071,44 @@ def test_regression_h_dot_evaluation_error_names_h_dot():
     assert not any(f == "formation.h" for f, _, _ in exc.problems), str(exc)
 
 
-# ---- how many ---------------------------------------------------------------------------------
+# ---- what the refusals covered -----------------------------------------------------------------
 
-def test_at_least_500_bad_files():
-    """Runs last in this file; skipped when only part of the file was selected."""
+#: Every table of a scenario file, its top level (name, description, unknown keys) and the file
+#: itself (toml). A field names its table by its first component (``graph.edges[3]`` -> graph).
+TABLES = ("(top level)", *SECTIONS, "rule", "toml")
+
+
+def _table(field: str) -> str:
+    first = re.split(r"[.\[]", field, maxsplit=1)[0]
+    return first if first in TABLES else "(top level)"
+
+
+def test_the_oracle_is_not_vacuous():
+    """expect_refusal fails for a file that loads, and for a refusal that names another field."""
+    good = write(to_toml(base()))
+    with pytest.raises(pytest.fail.Exception, match="DID NOT RAISE"):
+        expect_refusal(good, ("model.A",))
+    d = base()
+    d["control"]["alpha"] = -1.0
+    with pytest.raises(AssertionError, match="expected a problem at"):
+        expect_refusal(write(to_toml(d)), ("control.beta",))
+    assert _table("graph.edges[3]") == "graph" and _table("observer.poles[1]") == "observer"
+    assert _table("rule.scan_step") == "rule" and _table("description") == "(top level)"
+
+
+def test_every_table_was_named():
+    """Runs last of the fuzzing in this file; skipped when only part of the file was selected.
+    The refusals of the run (each through expect_refusal) named a field of every table."""
     needed = {"single", "combination", "toml", "unsafe", "cli_design", "cli_run"}
     if not needed <= set(GENERATED):
         pytest.skip(f"only {sorted(GENERATED)} ran")
-    total = sum(GENERATED.values())
-    print(f"bad scenario files generated: {total} {GENERATED}")
-    assert total >= 500, GENERATED
+    reached = {_table(f) for f in NAMED}
+    print(f"bad scenario files: {GENERATED}; tables named: {sorted(reached)}")
+    missing = [t for t in TABLES if t not in reached]
+    assert not missing, f"no refusal named a field of {missing}; named: {sorted(NAMED)}"
 
 
-# ---- issue 5, item 8: the checker of tests/conftest.py that nothing is left behind ----------------
+# ---- the checker of tests/conftest.py that nothing is left behind -------------------------------
 
 def _gone(pid: int, timeout: float = 5.0) -> bool:
     import time

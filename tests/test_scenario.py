@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from importlib import resources
 
@@ -10,10 +11,10 @@ import numpy as np
 import pytest
 
 from orchestrator.errors import ScenarioError
+from orchestrator.lti import place_observer
 from orchestrator.scenario import (
     builtin_scenarios,
     load_scenario,
-    place_observer,
     scenario_from_dict,
 )
 
@@ -27,6 +28,14 @@ def paper():
 
 def raw_paper() -> dict:
     return tomllib.loads(PAPER_TOML)
+
+
+def paper_without_rule() -> dict:
+    """The paper scenario with neither run.rule nor run.strategy (the rule is then "both")."""
+    data = raw_paper()
+    data["run"].pop("rule", None)
+    data["run"].pop("strategy", None)
+    return data
 
 
 def fields(exc: ScenarioError) -> list[str]:
@@ -65,8 +74,9 @@ def test_paper_loads(paper):
     assert s.graph.lambda_N == pytest.approx(3 + math.sqrt(3))
     np.testing.assert_array_equal(s.x0, np.random.default_rng(0).uniform(-10, 10, (8, 3)))
     np.testing.assert_array_equal(s.xhat0, np.zeros((8, 3)))
-    assert (s.seed, s.horizon, s.strategy, s.monitor_period, s.reading_14, s.record_period) == (
+    assert (s.seed, s.horizon, s.rule, s.monitor_period, s.reading_14, s.record_period) == (
         0, 1.5, "both", 1e-4, "stale", 1e-3)
+    assert s.rules == ["et", "st"] and dict(s.rule_params) == {}
     assert "inferred" in PAPER_TOML and "2 - sqrt 2" in PAPER_TOML and "a = 0.12" in PAPER_TOML
     with pytest.raises(AttributeError):
         s.horizon = 3.0  # type: ignore[misc]
@@ -146,9 +156,9 @@ def test_round_trip_to_dict_and_toml(paper, tmp_path):
 
 
 def test_overrides(paper):
-    s = paper.with_overrides(seed=5, horizon=3.0, strategy="st", monitor_period=1e-3,
+    s = paper.with_overrides(seed=5, horizon=3.0, rule="st", monitor_period=1e-3,
                              reading_14="literal", record_period=1e-2)
-    assert (s.seed, s.horizon, s.strategy, s.monitor_period, s.reading_14, s.record_period) == (
+    assert (s.seed, s.horizon, s.rule, s.monitor_period, s.reading_14, s.record_period) == (
         5, 3.0, "st", 1e-3, "literal", 1e-2)
     np.testing.assert_array_equal(s.x0, np.random.default_rng(5).uniform(-10, 10, (8, 3)))
     assert paper.seed == 0 and paper.horizon == 1.5  # unchanged
@@ -277,6 +287,7 @@ def test_c_not_full_row_rank():
         ("run", "horizon", 2e4, "run.horizon"),
         ("run", "monitor_period", 2.0, "run.monitor_period"),
         ("run", "strategy", "fast", "run.strategy"),
+        ("run", "rule", "fast", "run.rule"),
         ("run", "reading_14", "other", "run.reading_14"),
         ("run", "record_period", 0, "run.record_period"),
         ("thresholds", "mu_e", 1.0, "thresholds.mu_e"),
@@ -291,7 +302,7 @@ def test_c_not_full_row_rank():
     ],
 )
 def test_bad_values_name_their_field(section, key, value, field_):
-    data = raw_paper()
+    data = raw_paper() if section != "run" else paper_without_rule()
     data[section][key] = value
     exc = refuse(data)
     assert field_ in fields(exc), str(exc)
@@ -413,3 +424,205 @@ def test_bigger_builtins_load():
         s = load_scenario(name)
         assert s.graph.is_connected()
         assert s.n_agents == s.x0.shape[0]
+
+
+# ---- the triggering rule: run.rule (run.strategy) and the [rule] table --------------------
+
+def test_rule_and_its_former_name_strategy():
+    s = scenario_from_dict(paper_without_rule())
+    assert s.rule == "both" and s.rules == ["et", "st"]
+    for key in ("rule", "strategy"):
+        data = paper_without_rule()
+        data["run"][key] = "st"
+        s = scenario_from_dict(data)
+        assert s.rule == "st" and s.rules == ["st"], key
+        run = s.to_dict()["run"]
+        assert run["rule"] == "st" and "strategy" not in run
+        assert list(run) == ["horizon", "rule", "monitor_period", "reading_14", "record_period"]
+        data["run"][key] = "fast"
+        exc = refuse(data)
+        assert fields(exc) == [f"run.{key}"]
+        assert "registered triggering rule" in str(exc) and "'st-local'" in str(exc)
+
+
+def test_rule_and_strategy_both_given_is_one_problem_naming_both():
+    data = paper_without_rule()
+    data["run"]["rule"] = "st"
+    data["run"]["strategy"] = "st"  # even when they agree
+    exc = refuse(data)
+    assert fields(exc) == ["run.rule"]
+    assert "run.rule" in str(exc) and "run.strategy" in str(exc)
+    data["control"]["alpha"] = -1.0
+    data["run"]["horizon"] = -1.0
+    assert fields(refuse(data)) == ["control.alpha", "run.horizon", "run.rule"]
+
+
+def test_rule_override_replaces_the_former_name(tmp_path):
+    path = tmp_path / "et.toml"
+    path.write_text(re.sub(r"(?m)^(strategy|rule) = .*$", 'strategy = "et"', PAPER_TOML))
+    assert load_scenario(path).rule == "et"
+    s = load_scenario(path, rule="st")
+    assert s.rule == "st" and s.with_overrides(rule="both").rule == "both"
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, rule="nope")
+    assert fields(info.value) == ["run.rule"]
+    with pytest.raises(TypeError):
+        load_scenario(path, strategy="st")  # the override has the new name only
+
+
+def test_rule_table_is_read_only_and_round_trips(paper, tmp_path):
+    assert "rule" not in paper.to_dict()  # no [rule] table: the dict of a scenario without one
+    data = paper_without_rule()
+    data["run"]["rule"] = "st-local"
+    data["rule"] = {"scan_step": 1e-6}
+    s = scenario_from_dict(data)
+    assert dict(s.rule_params) == {"scan_step": 1e-6}
+    with pytest.raises(TypeError):
+        s.rule_params["scan_step"] = 1.0  # type: ignore[index]
+    d = s.to_dict()
+    assert d["rule"] == {"scan_step": 1e-6} and d["run"]["rule"] == "st-local"
+    assert dict(scenario_from_dict(d).rule_params) == {"scan_step": 1e-6}
+    path = tmp_path / "st_local.toml"
+    path.write_text(s.to_toml())
+    again = load_scenario(path)
+    assert (again.rule, dict(again.rule_params)) == ("st-local", {"scan_step": 1e-6})
+    assert dict(s.with_overrides(seed=4).rule_params) == {"scan_step": 1e-6}
+
+
+@pytest.mark.parametrize("value", [[1e-6], {"x": 1.0}, [[1, 2]], [], math.nan, math.inf, 10**400])
+def test_rule_parameter_that_is_not_a_finite_scalar_is_refused(value):
+    data = raw_paper()
+    data["rule"] = {"scan_step": value}
+    exc = refuse(data)
+    assert fields(exc) == ["rule.scan_step"], str(exc)
+    data["rule"] = 5
+    exc = refuse(data)
+    assert fields(exc) == ["rule"] and "expected a table [rule]" in str(exc)
+
+
+def test_rule_params_are_checked_by_the_rules_of_the_run(monkeypatch):
+    """The loader hands the [rule] table to agent.rules.param_problems with the rules of the
+    run, and reports what it returns among the other problems; with_overrides asks again."""
+    from agent import rules
+
+    calls = []
+
+    def fake(names, params):
+        calls.append((list(names), dict(params)))
+        return [("rule.k", params["k"], "refused by the fake")] if "k" in params else []
+
+    monkeypatch.setattr(rules, "param_problems", fake)
+    data = paper_without_rule()
+    data["rule"] = {"k": 1, "ok": True}
+    data["control"]["alpha"] = -1.0
+    exc = refuse(data)
+    assert fields(exc) == ["control.alpha", "rule.k"] and "refused by the fake" in str(exc)
+    assert calls == [(["et", "st"], {"k": 1, "ok": True})]
+    calls.clear()
+    data["run"]["rule"] = "st"
+    data["rule"] = {"ok": True}
+    data["control"]["alpha"] = 1.0
+    s = scenario_from_dict(data)
+    assert calls == [(["st"], {"ok": True})]
+    calls.clear()
+    s.with_overrides(rule="et")
+    assert calls == [(["et"], {"ok": True})]
+    calls.clear()
+    data["run"]["rule"] = "nope"  # an unknown rule: only its name is reported
+    assert fields(refuse(data)) == ["run.rule"] and calls == []
+
+
+def test_rule_parameter_names_and_values_come_from_the_rules():
+    data = paper_without_rule()
+    data["run"]["rule"] = "st-local"
+    for table, field_ in (({"scan_step": -1.0}, "rule.scan_step"),
+                          ({"scan_step": "fast"}, "rule.scan_step"),
+                          ({"scan_stp": 1e-6}, "rule.scan_stp")):
+        data["rule"] = table
+        assert fields(refuse(data)) == [field_], table
+    data["rule"] = {"scan_step": 1e-6}
+    s = scenario_from_dict(data)
+    with pytest.raises(ScenarioError) as info:
+        s.with_overrides(rule="st")  # st has no scan_step: the override is checked again
+    assert fields(info.value) == ["rule.scan_step"]
+
+
+# ---- the formation (orchestrator.formation) against hand-derived values -------------------
+
+#: A double integrator x1' = x2, x2' = u: B^+ = [0, 1], I - B B^+ = diag(1, 0).
+DI_A = np.array([[0.0, 1.0], [0.0, 0.0]])
+DI_B = np.array([[0.0], [1.0]])
+
+
+def _formation(h, h_dot, N=2):
+    from agent.expressions import parse_vector
+    from orchestrator.formation import Formation
+
+    return Formation.build(parse_vector(h), parse_vector(h_dot), None, N, DI_A, DI_B)
+
+
+def test_formation_v_of_15_by_hand():
+    from orchestrator.formation import check_formation
+
+    # h_i = (cos(t + i), -sin(t + i)): h_dot - A h = (0, -cos(t + i)), so v_i = -cos(t + i)
+    f = _formation(["cos(t + i)", "-sin(t + i)"], ["-sin(t + i)", "-cos(t + i)"])
+    for i, t in ((1, 0.0), (2, 0.7), (1, 3.1)):
+        np.testing.assert_allclose(f.v_at(i, t), [-math.cos(t + i)], atol=1e-15)
+        np.testing.assert_allclose(f.residual_at(i, t), [0.0, 0.0], atol=1e-15)
+    np.testing.assert_array_equal(f.B_pinv, [[0.0, 1.0]])
+    assert check_formation(f, 1.5, h_dot_given=True) is None
+
+
+def test_formation_infeasible_and_wrong_h_dot_by_hand():
+    from orchestrator.formation import check_formation
+
+    # h = (sin t, 0): (I - B B^+)(h_dot - A h) = (cos t, 0), largest (1) at agent 1, t = 0
+    field_, value, text = check_formation(_formation(["sin(t)", "0"], ["cos(t)", "0"]), 1.0,
+                                          h_dot_given=False)
+    assert (field_, value) == ("formation.h", ["sin(t)", "0"])
+    assert "infeasible" in text and "at agent 1, t = 0 is [1. 0.]" in text and "(15)" in text
+    # a wrong sign in h_dot[1] is named there when h_dot was given, at h[1] when derived
+    wrong = _formation(["cos(t)", "-sin(t)"], ["-sin(t)", "cos(t)"])
+    assert check_formation(wrong, 1.0, h_dot_given=True)[0] == "formation.h_dot[1]"
+    assert check_formation(wrong, 1.0, h_dot_given=False)[0] == "formation.h[1]"
+
+
+def test_formation_helpers():
+    from agent.expressions import parse
+    from orchestrator.formation import (FD_RTOL, FEASIBILITY_GRID, derive_h_dot, fd_error,
+                                        feasibility_times, formation_from_table)
+    from orchestrator.validate import Problems
+
+    times = feasibility_times(2.0)
+    assert len(times) == FEASIBILITY_GRID + 4
+    assert times[0] == 0.0 and times[FEASIBILITY_GRID - 1] == 2.0
+    assert times[FEASIBILITY_GRID] == pytest.approx(2.0 * 0.0123)
+    d = derive_h_dot(parse("5*cos(t + (i-1)*pi/4)"))
+    assert d.evaluate(0.3, 3, 8) == pytest.approx(-5 * math.sin(0.3 + math.pi / 2), abs=1e-14)
+    f = _formation(["t**3", "3*t**2"], ["3*t**2", "6*t"])
+    err = fd_error(f, 1, 2.0, f.h_at(1, 2.0), f.h_dot_at(1, 2.0))
+    assert err.shape == (2,) and float(np.max(err)) <= FD_RTOL
+    p = Problems()
+    assert formation_from_table(p, {"h": ["t", "__import__('os')"]}, DI_A, DI_B, 2, 1.0) is None
+    assert [f for f, _, _ in p.items] == ["formation.h[1]"]
+    p = Problems()
+    got = formation_from_table(p, {"h": ["sin(t)", "cos(t)"]}, DI_A, DI_B, 3, 1.0)
+    assert not p and got.h_dot == ("cos(t)", "-sin(t)") and got.n_agents == 3
+
+
+def test_a_plugin_rule_named_in_the_file_is_loaded(tmp_path, monkeypatch):
+    from agent.rules import PLUGINS_ENV
+
+    mod = tmp_path / "scenario_tick_rules.py"
+    mod.write_text("from agent.rules import Decision, Rule, register\n"
+                   "@register\nclass Tick(Rule):\n    name = 'test-scenario-tick'\n"
+                   "    mode = 'scheduled'\n    conditions = ('tick',)\n"
+                   "    def next_instant(self, ctx):\n        return Decision(1e-3, 'tick')\n")
+    monkeypatch.setenv(PLUGINS_ENV, str(mod))
+    data = paper_without_rule()
+    data["run"]["rule"] = "test-scenario-tick"
+    assert scenario_from_dict(data).rules == ["test-scenario-tick"]
+    monkeypatch.setenv(PLUGINS_ENV, str(tmp_path / "missing_rules.py"))
+    data["run"]["rule"] = "test-scenario-tock"
+    exc = refuse(data)
+    assert fields(exc) == ["run.rule"] and "missing_rules.py" in str(exc)
