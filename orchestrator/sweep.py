@@ -96,16 +96,27 @@ def parse_param(text: str) -> tuple[str, list[float | int | bool]]:
     return name, values
 
 
-def scenario_with(scenario: Any, params: dict[str, float]) -> Any:
-    """A copy of ``scenario`` with the given `SWEEPABLE` fields replaced, validated again."""
-    if not params:
+def scenario_with(scenario: Any, params: dict[str, Any], rule: str | None = None) -> Any:
+    """A copy of ``scenario`` with the given `SWEEPABLE` fields and ``rule.<name>`` parameters
+    replaced, validated again. With ``rule``, the copy runs that rule and keeps only the
+    parameters it declares (a sweep's ``[rule]`` table serves several rules)."""
+    if not params and rule is None:
         return scenario
+    from agent.rules import get_rule
+
     from .scenario import scenario_from_dict
 
     data = scenario.to_dict()
     for name, value in params.items():
         section, key = ("rule", name[len("rule."):]) if name.startswith("rule.") else SWEEPABLE[name]
         data[section] = {**data.get(section, {}), key: value}
+    if rule is not None:
+        data["run"] = {**data.get("run", {}), "rule": rule}
+        declared = {p.name for p in get_rule(rule).params}
+        kept = {k: v for k, v in (data.get("rule") or {}).items() if k in declared}
+        data.pop("rule", None)
+        if kept:
+            data["rule"] = kept
     return scenario_from_dict(data, source=f"{scenario.source} with {params}")
 
 
@@ -235,12 +246,19 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks: list[_Task] = []
     for combo in sw.combos():
+        given = {**base.rule_params,
+                 **{k[len("rule."):]: v for k, v in combo.items() if k.startswith("rule.")}}
+        problems = param_problems(rules, given)
+        if problems:
+            raise ScenarioError(problems, "--param")
+        tag = "".join(f"_{k}-{v:g}" for k, v in combo.items())
         for seed in seeds:
-            sc = scenario_with(base.with_overrides(seed=seed), combo)
-            dz = design(sc)
-            require_runnable(dz)
-            tag = "".join(f"_{k}-{v:g}" for k, v in combo.items())
+            dz = None
             for rule in rules:
+                sc = scenario_with(base.with_overrides(seed=seed), combo, rule)
+                if dz is None:  # the design does not depend on the rule
+                    dz = design(sc)
+                    require_runnable(dz)
                 tasks.append(_Task(rule, seed, dict(combo), sc, dz, transport,
                                    out_dir / f"{sc.name}_{rule}_seed{seed}{tag}.mcap", tag))
     jobs = min(jobs, len(tasks)) if tasks else 1

@@ -9,6 +9,7 @@ EXAMPLES = """examples:
   python -m orchestrator sweep --rules st,st-local,et --seeds 0-4 --jobs 0
   python -m orchestrator sweep --rules st,st-local --seeds 0 --horizon 0.5 -o sweep.png
   python -m orchestrator sweep --rules st,st-local --param kappa=2,3 --param mu_e=0.3,0.45 --json
+  python -m orchestrator sweep --rules st-local --param rule.scan_step=1e-6,2e-6,4e-6 --horizon 0.1
 
 Each combination (parameter values x seed x rule) is one run with its own MCAP log in --out.
 viol(13) counts the recording-grid samples of /agent_<i>/state with e_norm > mu_e p_norm.
@@ -42,7 +43,8 @@ def add_parser(sub) -> None:
     s.add_argument("--seeds", default="0", help="seeds, e.g. 0-4 or 0,3,7 (default: 0)")
     s.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2",
                    help="sweep a scenario parameter (kappa, alpha, beta, gamma, mu_e, mu_E, "
-                        "monitor_period, record_period); repeat for a grid")
+                        "monitor_period, record_period) or a rule parameter (rule.NAME, e.g. "
+                        "rule.scan_step of st-local); repeat for a grid")
     s.add_argument("--horizon", type=float, default=None, help="virtual seconds per run")
     s.add_argument("--transport", choices=("inprocess", "zenoh"), default="inprocess",
                    help="in-process direct calls (default) or agent processes over Zenoh")
@@ -61,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
 
     rules = [r.strip() for r in args.rules.split(",") if r.strip()]
     seeds = sweep.parse_seeds(args.seeds)
-    params: dict[str, list[float]] = {}
+    params: dict[str, list] = {}
     for p in args.param:
         name, values = sweep.parse_param(p)
         params[name] = values
