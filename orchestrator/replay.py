@@ -172,7 +172,7 @@ def publish(path: str | Path | Log, *, connect: str | None = None, listen: str |
     from agent import keys, zenoh_config
     from agent.errors import AgentError
 
-    from .swarm import free_port
+    from .launcher import free_port
 
     if speed < 0:
         raise LogError(f"--speed {speed}: expected 0 (as fast as possible) or a positive factor")

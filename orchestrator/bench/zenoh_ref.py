@@ -142,7 +142,8 @@ def zenoh_latency(samples: int, warmup: int, nbytes: int = PAYLOAD_BYTES,
 
     from agent import zenoh_config
 
-    from ..swarm import free_port, new_run_id
+    from ..launcher import free_port
+    from ..swarm import new_run_id
 
     run = new_run_id()
     env = dict(os.environ)
