@@ -328,6 +328,7 @@ def bad_enum(draw) -> Case:
         v = draw(st.one_of(st.sampled_from(["", "ST", "event", "st,et", "all"]), st.integers(),
                            st.booleans(), st.lists(st.just("st"), max_size=2)))
         d["run"].pop("strategy", None)
+        d["run"].pop("rule", None)
         d["run"][field.split(".")[1]] = v
     elif field == "run.reading_14":
         v = draw(st.one_of(st.sampled_from(["", "Stale", "literally", "14"]), st.floats(),
@@ -678,6 +679,7 @@ def bad_rule_table(draw) -> Case:
         return d, (f"rule.{key}",), f"rule.{key} = {value!r}"
     if kind == "unknown_key":
         assume(key != "scan_step")
+        d["run"].pop("rule", None)
         d["run"]["strategy"] = draw(st.sampled_from(["st", "et", "both", "st-local"]))
         d["rule"] = {key: draw(st.one_of(st.floats(0, 1), st.integers(), st.booleans()))}
         return d, (f"rule.{key}",), f"unknown rule.{key} for {d['run']['strategy']}"
@@ -870,6 +872,7 @@ def valid_mutation(draw) -> tuple[dict, dict]:
     if draw(st.booleans()):
         key = draw(st.sampled_from(["rule", "strategy"]))  # strategy: the former name
         d["run"].pop("strategy", None)
+        d["run"].pop("rule", None)
         d["run"][key] = expect["rule"] = draw(st.sampled_from(["et", "st", "st-local", "both"]))
         if expect["rule"] == "st-local" and draw(st.booleans()):
             d["rule"] = {"scan_step": draw(st.floats(1e-9, 1e-3))}
