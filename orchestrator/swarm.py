@@ -387,6 +387,12 @@ class ZenohSwarm:
         for i in sorted(set(commands) - set(reports)):
             if i in problems:
                 raise problems[i]
+            p = self.procs.get(i)
+            if p is not None:  # its query ended: if that was its death, say so, not "hung"
+                try:
+                    p.wait(0.5)
+                except subprocess.TimeoutExpired:
+                    pass
             self._check_procs(what)
             raise RunError(f"agent {i} did not answer {what} within {timeout} s (hung?)", agent=i)
         return reports

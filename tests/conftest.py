@@ -1,4 +1,8 @@
-"""Test-session checks (issue 5, item 8: nothing left behind).
+"""Shared fixtures, and the test-session check that nothing is left behind.
+
+Fixtures: ``paper_scenario`` (the paper's scenario, its whole 1.5 s horizon), ``paper_design``
+(its design) and ``paper`` (the pair), built once per session; scenarios are frozen, so a test
+derives what it needs with ``with_overrides(horizon=...)``.
 
 At the end of the session, no process of the project (an agent, an orchestrator started as a
 subprocess) may remain, and no TCP socket listening on the loopback may remain open in the pytest
@@ -19,6 +23,8 @@ import signal
 import sys
 import time
 import uuid
+
+import pytest
 
 #: Set at session start; inherited by every subprocess started during the session.
 SESSION_TOKEN_VAR = "FORMATION_COSIM_TEST_SESSION"
@@ -169,6 +175,30 @@ def _left_pids(lines: list[str]) -> list[int]:
     return [int(ln.split()[1].rstrip(":")) for ln in lines if ln.startswith("process ")]
 
 
+# ---- fixtures -----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def paper_scenario():
+    """The paper scenario (``orchestrator/scenarios/paper.toml``: 8 agents, horizon 1.5 s)."""
+    from orchestrator.scenario import load_scenario
+
+    return load_scenario("paper")
+
+
+@pytest.fixture(scope="session")
+def paper_design(paper_scenario):
+    """The design (K, thresholds, norms) of the paper scenario; it does not depend on the horizon."""
+    from orchestrator.design import design
+
+    return design(paper_scenario)
+
+
+@pytest.fixture(scope="session")
+def paper(paper_scenario, paper_design):
+    """(scenario, design) of the paper."""
+    return paper_scenario, paper_design
+
+
 # ---- hooks --------------------------------------------------------------------------------------
 
 def pytest_sessionstart(session) -> None:
@@ -183,7 +213,7 @@ def pytest_sessionfinish(session, exitstatus) -> None:
         left = leftovers()
     if not left:
         return
-    lines = ["", "LEFT BEHIND at the end of the test session (issue 5, item 8):"]
+    lines = ["", "LEFT BEHIND at the end of the test session:"]
     lines += [f"  {ln}" for ln in left]
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
     if reporter is not None:

@@ -7,25 +7,29 @@ import sys
 import threading
 from pathlib import Path
 
+import pytest
+
+from agent.records import agent_topics
 from orchestrator import logread, simulation
-from orchestrator.design import design
-from orchestrator.scenario import load_scenario
+from orchestrator.simulation import RunOptions, ZenohOptions
 from orchestrator.swarm import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def test_agents_started_by_hand_give_the_in_process_events(tmp_path) -> None:
-    sc = load_scenario("paper", horizon=0.02)
-    dz = design(sc)
+@pytest.mark.timeout(240)  # above the waits below, so that they report what went wrong
+def test_agents_started_by_hand_give_the_in_process_events(paper, tmp_path) -> None:
+    sc, dz = paper
+    sc = sc.with_overrides(horizon=0.02)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run_id = "byhand01"
     out: dict = {}
 
     def orchestrate() -> None:
         try:
-            out["res"] = simulation.run(sc, dz, "st", transport="zenoh", path=tmp_path / "z.mcap",
-                                        launcher="none", listen=endpoint, run_id=run_id, progress=False)
+            sw = simulation.make_swarm("zenoh", sc.n_agents, run_id=run_id,
+                                       zenoh=ZenohOptions(launcher="none", listen=endpoint))
+            out["res"] = simulation.run(sc, dz, "st", sw, RunOptions(path=tmp_path / "z.mcap", progress=False))
         except BaseException as exc:  # reported below
             out["err"] = exc
 
@@ -52,8 +56,10 @@ def test_agents_started_by_hand_give_the_in_process_events(tmp_path) -> None:
     assert "err" not in out, out.get("err")
     res = out["res"]
     assert codes == [0] * sc.n_agents          # each agent left on the orchestrator's Stop
-    ref = simulation.run(sc, dz, "st", transport="inprocess", path=tmp_path / "i.mcap", progress=False)
+    assert res.run_id == run_id and res.transport == "zenoh"
+    ref = simulation.run(sc, dz, "st", simulation.make_swarm("inprocess", sc.n_agents),
+                         RunOptions(path=tmp_path / "i.mcap", progress=False))
     assert res.agents == ref.agents
-    ev = lambda p: [(r["t_ns"], r["agent"], r["condition"]) for tp, _, r in logread.iter_records(p)
-                    if tp.endswith("/event")]
-    assert ev(res.path) == ev(ref.path)
+    typed = lambda p: list(logread.open_log(p).typed_records(agent_topics(sc.n_agents, ["event", "message"])))
+    assert typed(res.path) == typed(ref.path)
+    assert res.total_triggers > 100

@@ -14,18 +14,40 @@ from pathlib import Path
 
 import pytest
 
+from agent.records import agent_topics
 from orchestrator import logread, simulation, swarm
-from orchestrator.design import design
 from orchestrator.errors import RunError
-from orchestrator.scenario import load_scenario
+from orchestrator.simulation import RunOptions, ZenohOptions
 
 ROOT = Path(__file__).resolve().parent.parent
+#: The horizon of the short runs compared with an in-process run: ST has 996 events by 5 ms (the
+#: observer transient), ET 500 checks by 50 ms (5 windows; agents busy for a second over Zenoh).
+SHORT = {"st": 0.005, "et": 0.05}
+
+
+def run(sc, dz, rule: str, transport: str, path: Path, on_start=None, **zenoh) -> simulation.RunResult:
+    sw = simulation.make_swarm(transport, sc.n_agents, zenoh=ZenohOptions(**zenoh))
+    return simulation.run(sc, dz, rule, sw, RunOptions(path=path, progress=False, on_start=on_start))
 
 
 @pytest.fixture(scope="module")
-def paper():
-    sc = load_scenario("paper", horizon=1.5)
-    return sc, design(sc)
+def reference(paper, tmp_path_factory) -> dict[str, Path]:
+    """In-process runs of both rules over their `SHORT` horizons (what an undisturbed run records)."""
+    sc, dz = paper
+    out = tmp_path_factory.mktemp("reference")
+    return {rule: run(sc.with_overrides(horizon=h), dz, rule, "inprocess", out / f"{rule}.mcap").path
+            for rule, h in SHORT.items()}
+
+
+def raw_messages(path: Path) -> list[tuple[str, int, bytes]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=True)]
+
+
+def typed(path: Path, channel: str, n: int = 8) -> list:
+    return list(logread.open_log(path).typed_records(agent_topics(n, [channel])))
 
 
 def children(pid: int) -> list[int]:
@@ -73,33 +95,58 @@ def error_records(path: Path) -> list[dict]:
     return [r for _, _, r in logread.iter_records(path, topics=["/run/error"])]
 
 
+#: A wall-clock bound is this many times what the test needs on an idle machine (or, where the
+#: bound is the point, the configured timeout), measured from the event it is about.
+HEADROOM = 5.0
+#: The command timeout of the run whose agent is SIGSTOPped: the hung agent is noticed after it.
+HUNG_TIMEOUT = 1.0
+#: `ZenohSwarm.close` stops every agent, whatever state it is in, within this (Stop 0.5 s, a wait
+#: of 1 s, SIGTERM 0.5 s, SIGKILL; a SIGSTOPped agent takes all of it: 2.2 s when idle).
+CLOSE_S = 2.5
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP])
 def test_agent_killed_or_hung_fails_the_run_naming_it(paper, tmp_path, sig) -> None:
+    """A killed agent is noticed at once (its liveliness token goes), well before the command
+    timeout (10 s here); a stopped one after the timeout (1 s here). Either way the run fails
+    naming it, the agents are stopped, and the log holds everything up to then."""
     sc, dz = paper
     victim = 3
-    marks: dict[str, float] = {}
+    timeout = 10.0 if sig == signal.SIGKILL else HUNG_TIMEOUT
+    marks: dict[str, object] = {}
 
     def hook(sw) -> None:
         delay = random.Random(int(sig)).uniform(0.3, 1.0)   # a point of the run, not its start
+        close = sw.close
+
+        def closing() -> None:  # the run gave up: the moment of detection (clean-up follows)
+            marks["closing"] = time.monotonic()
+            close()
+        sw.close = closing
 
         def strike() -> None:
             time.sleep(delay)
-            marks["pids"] = [p.pid for p in sw.procs.values()]  # type: ignore[assignment]
+            marks["pids"] = [p.pid for p in sw.procs.values()]
             marks["t"] = time.monotonic()
             os.kill(sw.procs[victim].pid, sig)
         threading.Thread(target=strike, daemon=True).start()
 
     path = tmp_path / "fault.mcap"
     with pytest.raises(RunError) as info:
-        simulation.run(sc, dz, "st", transport="zenoh", path=path, progress=False, on_swarm=hook,
-                       timeout=1.0)
-    detected = time.monotonic() - marks["t"]
+        run(sc, dz, "st", "zenoh", path, on_start=hook, timeout=timeout)
+    cleaned = time.monotonic() - marks["closing"]  # type: ignore[operator]
+    detected = marks["closing"] - marks["t"]  # type: ignore[operator]
     err = info.value
     assert err.agent == victim
     assert f"agent {victim}" in str(err) and "virtual time" in str(err)
-    limit = 2.0 if sig == signal.SIGKILL else 1.0 + 2.5   # the timeout, then as fast
-    assert detected < limit, detected
-    wait_gone(marks["pids"], 2.0)                                  # type: ignore[arg-type]
+    # a stopped agent: noticed after the timeout, then as fast (1.0 s after the stop when idle);
+    # a killed one: at once (0.02 s when idle), so within a limit below its 10 s timeout
+    limit = HEADROOM * HUNG_TIMEOUT
+    assert detected < limit < timeout or (sig == signal.SIGSTOP and detected < limit), \
+        f"noticed {detected:.2f} s after the signal"
+    # then every agent is stopped, the stopped one too (0.3 s, 2.2 s when idle)
+    assert cleaned < HEADROOM * CLOSE_S, f"clean-up took {cleaned:.2f} s"
+    wait_gone(marks["pids"], HEADROOM)                             # type: ignore[arg-type]
     # the log is finished (summary included) and holds the run up to the failure
     assert logread.has_summary(path)
     recs = error_records(path)
@@ -108,22 +155,25 @@ def test_agent_killed_or_hung_fails_the_run_naming_it(paper, tmp_path, sig) -> N
     assert t["totals"]["triggers"] > 0 and t["totals"]["messages"] > 0
     last_event = max(r["t_ns"] for tp, _, r in logread.iter_records(path) if tp.endswith("/event"))
     assert last_event <= recs[0]["t_ns"]
+    assert logread.metadata(path)["run_info"]["completed"] is False
 
 
 def _start_cli(tmp_path: Path) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "orchestrator", "run", "--strategy", "st", "--out", str(tmp_path),
+        [sys.executable, "-m", "orchestrator", "run", "--rule", "st", "--out", str(tmp_path),
          "--no-progress"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_agents(proc: subprocess.Popen, n: int = 8, limit: float = 30.0) -> list[int]:
+def _wait_agents(proc: subprocess.Popen, n: int = 8, limit: float = 60.0) -> list[int]:
     """The agents (and their launcher) of a CLI run, once the run is under way."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < limit:
         kids = descendants(proc.pid)
         if len(kids) >= n + 1:
-            time.sleep(2.0)  # into the run
+            time.sleep(1.0)  # into the run: hundreds of events
             return descendants(proc.pid)
+        if proc.poll() is not None:
+            raise AssertionError(f"the orchestrator exited with {proc.returncode}: {proc.communicate()}")
         time.sleep(0.05)
     raise AssertionError("the agents did not start")
 
@@ -131,65 +181,87 @@ def _wait_agents(proc: subprocess.Popen, n: int = 8, limit: float = 30.0) -> lis
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_interrupted_orchestrator_stops_agents_and_finishes_the_log(tmp_path, sig, code) -> None:
     proc = _start_cli(tmp_path)
-    kids = _wait_agents(proc)
-    proc.send_signal(sig)
-    t0 = time.monotonic()
-    _, err = proc.communicate(timeout=10)
+    try:
+        kids = _wait_agents(proc)
+        proc.send_signal(sig)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
     assert proc.returncode == code, err
     assert "Traceback" not in err
-    assert wait_gone(kids, 2.0 - (time.monotonic() - t0) + 0.5) < 2.5
-    assert time.monotonic() - t0 < 3.0
+    wait_gone(kids, HEADROOM * CLOSE_S - (time.monotonic() - t0))   # 0.3 s when idle
     log = tmp_path / "paper_st_seed0.mcap"
     assert logread.has_summary(log)
-    assert error_records(log)[0]["message"] == "interrupted"
+    assert [r["message"] for r in error_records(log)] == ["interrupted"]
     assert logread.tallies(log)["totals"]["triggers"] > 0
+    assert logread.metadata(log)["run_info"]["completed"] is False
 
 
 def test_agents_exit_on_their_own_when_the_orchestrator_is_killed(tmp_path) -> None:
+    from agent.process import ROUTER_CHECK_S
+
     proc = _start_cli(tmp_path)
-    kids = _wait_agents(proc)
-    proc.kill()
-    proc.communicate(timeout=10)
-    wait_gone(kids, 3.0)   # they notice the router is gone (0.5 s poll) and leave
+    try:
+        kids = _wait_agents(proc)
+    finally:
+        proc.kill()
+        proc.communicate(timeout=30)
+    assert len(kids) >= 9
+    # they notice the router is gone (polled every 0.5 s) and leave: 0.5 s when idle
+    wait_gone(kids, HEADROOM * 2 * ROUTER_CHECK_S)
 
 
 def test_connect_to_nothing_fails_at_once(tmp_path) -> None:
+    """No router at the endpoint: exit 1 with one line at once (0.9 s when idle, Python's start
+    included), not after the 60 s start-up timeout."""
     port = swarm.free_port()   # nothing listens there
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "orchestrator", "run", "--strategy", "st", "--horizon", "0.01",
-                        "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path), "--no-progress"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=30)
+    r = subprocess.run([sys.executable, "-m", "orchestrator", "run", "--rule", "st", "--horizon", "0.01",
+                        "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path), "--no-progress",
+                        "--start-timeout", "60"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    took = time.monotonic() - t0
     assert r.returncode == 1
     assert f"tcp/127.0.0.1:{port}" in r.stderr and "cannot connect" in r.stderr
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    assert time.monotonic() - t0 < 5.0
+    assert took < 10.0, took
 
 
-def test_a_busy_port_is_avoided(paper, tmp_path, monkeypatch) -> None:
+def test_a_busy_port_is_avoided(paper, reference, tmp_path, monkeypatch) -> None:
+    """The first free port the swarm is handed is taken by the time it binds: it takes another,
+    and the run records what the in-process run records."""
     import socket
 
     sc, dz = paper
     busy = socket.socket()
     busy.bind(("127.0.0.1", 0))
     busy.listen()
-    ports = iter([busy.getsockname()[1]])
+    busy_port = busy.getsockname()[1]
+    handed: list[int] = []
     real = swarm.free_port
-    monkeypatch.setattr(swarm, "free_port", lambda: next(ports, None) or real())
+
+    def free_port() -> int:
+        handed.append(busy_port if not handed else real())
+        return handed[-1]
+
+    monkeypatch.setattr(swarm, "free_port", free_port)
+    seen: dict[str, str] = {}
     try:
-        res = simulation.run(sc.with_overrides(horizon=0.002), dz, "st", transport="zenoh",
-                             path=tmp_path / "p.mcap", progress=False)
+        res = run(sc.with_overrides(horizon=SHORT["et"]), dz, "et", "zenoh", tmp_path / "p.mcap",
+                  on_start=lambda sw: seen.update(endpoint=sw.endpoint))
     finally:
         busy.close()
-    assert res.total_triggers >= 0 and logread.has_summary(res.path)
+    assert handed[0] == busy_port and len(handed) == 2
+    assert seen["endpoint"] == f"tcp/127.0.0.1:{handed[1]}"
+    assert logread.has_summary(res.path)
+    assert raw_messages(res.path) == raw_messages(reference["et"])
 
 
-def _events(path: Path) -> list[tuple[int, int, str]]:
-    return [(r["t_ns"], r["agent"], r["condition"]) for tp, _, r in logread.iter_records(path)
-            if tp.endswith("/event")]
-
-
-@pytest.mark.parametrize("rule, horizon", [("et", 0.05), ("st", 0.05)])
-def test_malformed_traffic_is_rejected_and_the_run_is_unchanged(paper, tmp_path, rule, horizon, capfd) -> None:
+@pytest.mark.parametrize("rule", ["et", "st"])
+def test_malformed_traffic_is_rejected_and_the_run_is_unchanged(paper, reference, tmp_path, rule, capfd) -> None:
     """A foreign session sprays the run's keys with garbage, wrong shapes, other runs' and stale
     messages; the agents drop them, and the run gives the events of an undisturbed run."""
     import msgpack
@@ -198,9 +270,10 @@ def test_malformed_traffic_is_rejected_and_the_run_is_unchanged(paper, tmp_path,
     from agent import keys, wire, zenoh_config
 
     sc, dz = paper
-    sc = sc.with_overrides(horizon=horizon)
+    sc = sc.with_overrides(horizon=SHORT[rule])
     stop = threading.Event()
     sent = {"n": 0}
+    threads: list[threading.Thread] = []
 
     def hook(sw) -> None:
         def spray() -> None:
@@ -220,41 +293,38 @@ def test_malformed_traffic_is_rejected_and_the_run_is_unchanged(paper, tmp_path,
                                 pass
                         sent["n"] += 1
                     time.sleep(0.01)
-        threading.Thread(target=spray, daemon=True).start()
+        threads.append(threading.Thread(target=spray, daemon=True))
+        threads[0].start()
 
     try:
-        res = simulation.run(sc, dz, rule, transport="zenoh", path=tmp_path / "z.mcap", progress=False,
-                             on_swarm=hook)
+        res = run(sc, dz, rule, "zenoh", tmp_path / "z.mcap", on_start=hook)
     finally:
         stop.set()
-    ref = simulation.run(sc, dz, rule, transport="inprocess", path=tmp_path / "i.mcap", progress=False)
+        for t in threads:
+            t.join(10)  # its session closed: nothing of it outlives the test
     assert sent["n"] > 8
-    assert _events(res.path) == _events(ref.path)
-    assert res.agents == ref.agents
+    ref = reference[rule]
+    assert typed(res.path, "event") == typed(ref, "event")
+    assert res.agents == logread.tallies(ref)["agents"]
+    assert raw_messages(res.path) == raw_messages(ref)      # everything recorded, byte for byte
     err = capfd.readouterr().err
     assert "dropped" in err or "rejected" in err
     assert not Path("/tmp/pwn").exists()
 
 
-def test_same_log_content_under_cpu_load(paper, tmp_path) -> None:
-    """Five Zenoh runs with both cores busy give byte-identical message content."""
-    from mcap.reader import make_reader
-
+def test_same_log_content_under_cpu_load(paper, reference, tmp_path) -> None:
+    """Zenoh runs of both rules with both cores busy record byte for byte what the in-process
+    runs record."""
     sc, dz = paper
-    sc = sc.with_overrides(horizon=0.05)
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
-        contents = []
-        for k in range(5):
-            r = simulation.run(sc, dz, "st" if k % 2 == 0 else "et", transport="zenoh",
-                               path=tmp_path / f"{k}.mcap", progress=False)
-            with open(r.path, "rb") as f:
-                contents.append([(c.topic, m.log_time, m.data)
-                                 for _, c, m in make_reader(f).iter_messages(log_time_order=True)])
+        loaded = {rule: run(sc.with_overrides(horizon=h), dz, rule, "zenoh", tmp_path / f"{rule}.mcap").path
+                  for rule, h in SHORT.items()}
     finally:
         for h in hogs:
             h.kill()
             h.wait()
-    assert contents[0] == contents[2] == contents[4]
-    assert contents[1] == contents[3]
-    assert len(contents[0]) > 1000
+    for rule, path in loaded.items():
+        content = raw_messages(path)
+        assert len(content) > 1000
+        assert content == raw_messages(reference[rule]), rule

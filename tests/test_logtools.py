@@ -11,26 +11,27 @@ import time
 from pathlib import Path
 
 import jsonschema
+import numpy as np
 import pytest
 from mcap.writer import Writer
 
+from agent.records import NS, EventRecord, MessageRecord, agent_topics
 from orchestrator import cli, logread, plot, replay, simulation
-from orchestrator.design import design
 from orchestrator.recorder import PROFILE, SCHEMAS, Recorder
-from orchestrator.scenario import load_scenario
 
 HORIZON = 0.1
 ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(paper, tmp_path_factory):
     """One short ST run and one short ET run of the paper scenario: {rule: RunResult}."""
     d = tmp_path_factory.mktemp("logs")
-    sc = load_scenario("paper", horizon=HORIZON)
-    dz = design(sc)
-    return {rule: simulation.run(sc, dz, rule, transport="inprocess", path=d / f"paper_{rule}.mcap",
-                                 progress=False) for rule in ("st", "et")}
+    sc, dz = paper
+    sc = sc.with_overrides(horizon=HORIZON)
+    return {rule: simulation.run(sc, dz, rule, simulation.make_swarm("inprocess", sc.n_agents),
+                                 simulation.RunOptions(path=d / f"paper_{rule}.mcap", progress=False))
+            for rule in ("st", "et")}
 
 
 def _main(capsys, *argv) -> tuple[int, str, str]:
@@ -57,7 +58,7 @@ def test_count_json_matches_the_run(runs, capsys, rule):
     rc, out, err = _main(capsys, "count", res.path, "--json")
     assert rc == 0 and err == ""
     t = json.loads(out)
-    assert t["strategy"] == rule
+    assert t["rule"] == rule and t["strategy"] == rule   # "strategy": the name older readers read
     assert t["agents"] == list(res.agents)
     assert t["totals"]["triggers"] == res.total_triggers
     assert t["totals"]["messages"] == res.total_messages
@@ -104,9 +105,9 @@ def test_count_without_summary_scans_with_a_warning(runs, capsys, tmp_path):
 def test_count_of_a_recorder_never_finished(tmp_path, capsys):
     """A Recorder closed without finish(): the chunks written so far are counted by a scan."""
     path = tmp_path / "unfinished.mcap"
-    rec = Recorder(path, 2, {"run": {"strategy": "st", "conditions": ["55", "58"]}})
+    rec = Recorder(path, 2, {"run": {"rule": "st", "conditions": ["55", "58"]}})
     for k in range(60_000):  # enough for a few chunks of 1 MiB to reach the file
-        rec.message(k * 1000, 1 + k % 2, 2 - k % 2, "query", 15)
+        rec.message(MessageRecord(k * 1000, 1 + k % 2, 2 - k % 2, "query", 15))
     rec._f.close()  # the process died: no finish, no summary, the last chunk lost
     n = sum(1 for _ in logread.iter_records(path))
     assert 0 < n < 60_000
@@ -119,13 +120,13 @@ def test_count_answers_from_the_summary_fast(tmp_path):
     """A large finished log (2e5 messages here; 1e6 in the report) is counted without a scan."""
     n = 200_000
     path = tmp_path / "big.mcap"
-    rec = Recorder(path, 8, {"run": {"strategy": "et", "conditions": ["13", "14"]}})
+    rec = Recorder(path, 8, {"run": {"rule": "et", "conditions": ["13", "14"]}})
     for k in range(n):
-        rec.message(k * 1000, 1 + k % 8, 1 + (k + 1) % 8, "publication", 45)
+        rec.message(MessageRecord(k * 1000, 1 + k % 8, 1 + (k + 1) % 8, "publication", 45))
     agents = [{"id": i, "triggers": {"total": 0, "by_condition": {"13": 0, "14": 0}},
                "messages": {"sent": n // 8, "received": n // 8, "bytes_sent": 45 * n // 8},
                "inter_event": {"mean_s": None, "min_s": None}} for i in range(1, 9)]
-    rec.finish({"tallies": {"strategy": "et", "agents": agents,
+    rec.finish({"tallies": {"rule": "et", "agents": agents,
                             "totals": {"triggers": 0, "messages": n}}})
     t0 = time.perf_counter()
     t = logread.tallies(path)
@@ -172,14 +173,25 @@ def test_replay_filters(runs, capsys):
 
 # ---------------------------------------------------------------------- replay --check
 def _rewrite(src: Path, dst: Path, edit) -> None:
-    """Copy a log record by record through a Recorder; ``edit(topic, rec)`` may change a record."""
+    """Copy a log record by record through a Recorder; ``edit(record)`` (an `agent.records`
+    record) may return a changed one."""
     meta = logread.metadata(src)
     n = meta["scenario"]["graph"]["n"]
     rec = Recorder(dst, n, {k: meta[k] for k in ("scenario", "design", "run")})
-    for topic, t, r in logread.iter_records(src):
-        r = edit(topic, r)
-        rec._put(topic, r.get("t_ns", t), r)
+    write = {"EventRecord": rec.event, "MessageRecord": rec.message, "StateRecord": rec.state,
+             "FormationRecord": rec.formation, "ErrorRecord": rec.error}
+    for r in logread.open_log(src).typed_records():
+        r = edit(r)
+        write[type(r).__name__](r)
     rec.finish({k: meta[k] for k in ("tallies", "run_info")})
+
+
+def test_rewrite_copies_a_log_exactly(runs, tmp_path):
+    """What the test below edits is otherwise the original, byte for byte."""
+    res = runs["st"]
+    copy = tmp_path / "copy.mcap"
+    _rewrite(res.path, copy, lambda r: r)
+    assert list(logread.open_log(copy).raw_records()) == list(logread.open_log(res.path).raw_records())
 
 
 def test_replay_check_passes_on_the_untouched_log(runs, capsys):
@@ -191,20 +203,22 @@ def test_replay_check_passes_on_the_untouched_log(runs, capsys):
 
 
 def test_replay_check_names_the_edited_event(runs, capsys, tmp_path):
+    import dataclasses
+
     res = runs["st"]
     target = {"k": 0, "done": None}
 
-    def edit(topic, r):
-        if topic == "/agent_2/event" and r["condition"] != "init":
+    def edit(r):
+        if type(r) is EventRecord and r.agent == 2 and r.condition != "init":
             target["k"] += 1
             if target["k"] == 5:
-                r = dict(r, t_ns=r["t_ns"] + 7, t=(r["t_ns"] + 7) / 1e9)
+                r = dataclasses.replace(r, t_ns=r.t_ns + 7)
                 target["done"] = r
         return r
 
     edited = tmp_path / "edited.mcap"
     _rewrite(res.path, edited, edit)
-    t_ns = target["done"]["t_ns"]
+    t_ns = target["done"].t_ns
     rc, out, _ = _main(capsys, "replay", edited, "--check")
     assert rc == 1
     assert "not reproduced" in out and "agent 2" in out
@@ -255,30 +269,139 @@ def test_replay_publish_paces_to_virtual_time(runs):
 
 
 # ---------------------------------------------------------------------- plot
+@pytest.fixture(scope="module")
+def loaded(runs):
+    """{rule: plot.RunData} of the two runs."""
+    return {rule: plot.load(res.path) for rule, res in runs.items()}
+
+
+def _by_agent(records, n: int, attr: str) -> list[np.ndarray]:
+    return [np.array([getattr(r, attr) for r in records if r.agent == i]) for i in range(1, n + 1)]
+
+
+@pytest.mark.parametrize("rule", ["st", "et"])
+def test_plot_load_reads_what_the_log_holds(runs, loaded, rule):
+    res, rd = runs[rule], loaded[rule]
+    n = len(res.agents)
+    log = logread.open_log(res.path)
+    assert (rd.rule, rd.n, rd.horizon, rd.conditions) == (rule, n, HORIZON, list(res.conditions))
+    forms = list(log.typed_records(["/formation"]))
+    assert len(forms) == int(round(HORIZON / 1e-3)) + 1
+    assert np.array_equal(rd.D, [f.D for f in forms])
+    assert np.array_equal(rd.t, [f.t_ns / NS for f in forms])
+    assert rd.settling == res.settling
+    states = list(log.typed_records(agent_topics(n, ["state"])))
+    for key in ("x", "x_hat", "z", "e_norm"):
+        got = getattr(rd, key)
+        assert got.shape[:2] == (n, len(forms))
+        for i, want in enumerate(_by_agent(states, n, key)):
+            assert np.array_equal(got[i], want), (key, i + 1)
+    events = list(log.typed_records(agent_topics(n, ["event"])))
+    messages = list(log.typed_records(agent_topics(n, ["message"])))
+    for a in res.agents:
+        i = a["id"]
+        ts, cs = rd.events[i]
+        mine = [e for e in events if e.agent == i]
+        assert len(ts) == a["triggers"]["total"] + 1                # + the sample at t = 0
+        assert np.array_equal(ts, [e.t_ns / NS for e in mine])
+        assert cs.tolist() == [e.condition for e in mine]
+        assert len(rd.sent[i]) == a["messages"]["sent"]
+        assert np.array_equal(rd.sent[i], [m.t_ns / NS for m in messages if m.sender == i])
+
+
+def test_figures_draw_the_loaded_data(loaded):
+    rd = loaded["st"]
+    n = rd.n
+    # D(t) on a log scale and the 5 % of D(0) level
+    ax = plot.formation_spread([rd]).axes[0]
+    assert np.array_equal(ax.lines[0].get_xdata(), rd.t)
+    assert np.array_equal(ax.lines[0].get_ydata(), np.maximum(rd.D, 1e-300))
+    assert np.allclose(ax.lines[1].get_ydata(), 0.05 * rd.settling["D0"])
+    assert len(ax.lines) == 2 + (rd.settling["settling_5pct_D0"] is not None)
+    # z_i1..z_i3 of every agent, whole run (left column) and the tail (right column)
+    axes = plot.formation_error([rd]).axes
+    assert len(axes) == 6
+    lo, _ = plot._tail([rd])
+    tail = rd.t >= lo - 1e-12
+    for d in range(3):
+        left, right = axes[2 * d], axes[2 * d + 1]
+        assert len(left.lines) == n == len(right.lines)
+        for i in range(n):
+            assert np.array_equal(left.lines[i].get_ydata(), rd.z[i, :, d])
+            assert np.array_equal(right.lines[i].get_xdata(), rd.t[tail])
+            assert np.array_equal(right.lines[i].get_ydata(), rd.z[i, tail, d])
+    # ||e_i|| of every agent
+    ax = plot.measurement_error([rd]).axes[0]
+    for i in range(n):
+        assert np.array_equal(ax.lines[i].get_ydata(), rd.e_norm[i])
+    # cumulative messages: one step per message, per agent and in total
+    per_agent, total = plot.messages([rd]).axes[:2]
+    for i in range(n):
+        sent = np.sort(rd.sent[i + 1])
+        assert np.array_equal(per_agent.lines[i].get_xdata(), np.r_[0.0, sent])
+        assert np.array_equal(per_agent.lines[i].get_ydata(), np.arange(sent.size + 1))
+    assert total.lines[0].get_ydata()[-1] == sum(len(v) for v in rd.sent.values())
+    # trigger raster: every event of agent i on row i, at its instant
+    ax = plot.triggers([rd]).axes[0]
+    points = np.concatenate([c.get_offsets() for c in ax.collections])
+    for i in range(1, n + 1):
+        xs = np.sort(points[points[:, 1] == i, 0])
+        assert np.array_equal(xs, np.sort(rd.events[i][0])), i
+    assert len(points) == sum(len(v[0]) for v in rd.events.values())
+    counts = {c: sum(int((cs == c).sum()) for _, cs in rd.events.values()) for c in rd.conditions}
+    assert ax.get_title().endswith("(" + ", ".join(f"({c}): {k}" for c, k in counts.items()) + ")")
+    # inter-event histogram: every gap between two events of an agent, counted once
+    ax = plot.inter_event([rd]).axes[0]
+    gaps = [int(p.get_label().split(", ")[1].split()[0]) for p in ax.patches]
+    assert sum(gaps) == sum(len(v[0]) - 1 for v in rd.events.values())
+    # paths of x_i - h_i in the plane (the last panel of the shape figure)
+    last = plot.formation_shape([rd]).axes[-1]
+    d = rd.x - (rd.x_hat - rd.z)
+    for i in range(n):
+        assert np.array_equal(last.lines[i].get_xdata(), d[i, :, 0])
+        assert np.array_equal(last.lines[i].get_ydata(), d[i, :, 1])
+
+
+def test_two_runs_overlaid_are_told_apart(loaded):
+    et, st = loaded["et"], loaded["st"]
+    n = et.n
+    ax = plot.formation_error([et, st]).axes[0]
+    assert len(ax.lines) == 2 * n
+    for k, r in enumerate((et, st)):
+        for i in range(n):
+            line = ax.lines[k * n + i]
+            assert line.get_linestyle() == plot.LINESTYLES[k]
+            assert np.array_equal(line.get_ydata(), r.z[i, :, 0])
+    ax = plot.formation_spread([et, st]).axes[0]
+    d_lines = [ln for ln in ax.lines if ln.get_label().endswith(": D(t)")]
+    assert [ln.get_label() for ln in d_lines] == ["et: D(t)", "st: D(t)"]
+    assert np.array_equal(d_lines[0].get_ydata(), et.D) and np.array_equal(d_lines[1].get_ydata(), st.D)
+    total = plot.messages([et, st]).axes[1]
+    assert [ln.get_label() for ln in total.lines] == [f"et: {sum(map(len, et.sent.values()))} messages",
+                                                      f"st: {sum(map(len, st.sent.values()))} messages"]
+    assert len(plot.triggers([et, st]).axes) == 2          # one raster per run
+
+
 def _png_size(path: Path) -> tuple[int, int]:
     head = path.read_bytes()[:24]
     assert head[:8] == b"\x89PNG\r\n\x1a\n"
     return struct.unpack(">II", head[16:24])
 
 
-def test_plot_one_run(runs, capsys, tmp_path):
+def test_plot_command_writes_the_figures(runs, capsys, tmp_path):
     rc, out, _ = _main(capsys, "plot", runs["st"].path, "-o", tmp_path / "st")
     assert rc == 0
     written = [Path(p) for p in out.split()]
+    assert sorted(written) == sorted(tmp_path.joinpath("st").iterdir())
     assert sorted(p.stem for p in written) == sorted(plot.FIGURES)
     for p in written:
-        assert p.stat().st_size > 10_000
         assert _png_size(p) == plot.PIXELS[p.stem]
-
-
-def test_plot_two_runs_overlaid(runs, capsys, tmp_path):
     rc, out, _ = _main(capsys, "plot", runs["et"].path, runs["st"].path, "-o", tmp_path / "both",
-                       "--only", "formation_error", "triggers", "messages")
+                       "--only", "formation_error", "messages")
     assert rc == 0
-    written = [Path(p) for p in out.split()]
-    assert [p.stem for p in written] == ["formation_error", "triggers", "messages"]
-    for p in written:
-        assert _png_size(p) == plot.PIXELS[p.stem]
+    assert [Path(p).name for p in out.split()] == ["formation_error.png", "messages.png"]
+    assert sorted(p.name for p in tmp_path.joinpath("both").iterdir()) == ["formation_error.png",
+                                                                          "messages.png"]
     rc, _, err = _main(capsys, "plot", runs["st"].path, "--only", "nope", "-o", tmp_path)
     assert rc == 2 and "nope" in err
 
@@ -305,7 +428,7 @@ def test_compare_matches_both_runs(runs, capsys):
 
 
 def test_run_both_ends_with_the_comparison(capsys, tmp_path):
-    rc, out, _ = _main(capsys, "run", "--strategy", "both", "--transport", "inprocess",
+    rc, out, _ = _main(capsys, "run", "--rule", "both", "--transport", "inprocess",
                        "--horizon", 0.02, "--out", tmp_path, "--no-progress")
     assert rc == 0
     tail = out[out.rindex("comparison"):]

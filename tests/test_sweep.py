@@ -9,7 +9,6 @@ import pytest
 
 from orchestrator import sweep
 from orchestrator.errors import ScenarioError
-from orchestrator.scenario import load_scenario
 
 
 def test_parse_seeds() -> None:
@@ -29,8 +28,8 @@ def test_parse_param() -> None:
             sweep.parse_param(bad)
 
 
-def test_scenario_with_changes_only_the_named_fields() -> None:
-    sc = load_scenario("paper", seed=3, horizon=0.2)
+def test_scenario_with_changes_only_the_named_fields(paper_scenario) -> None:
+    sc = paper_scenario.with_overrides(seed=3, horizon=0.2)
     sc2 = sweep.scenario_with(sc, {"kappa": 2.0, "mu_e": 0.3})
     assert (sc2.kappa, sc2.mu_e) == (2.0, 0.3)
     assert (sc2.mu_E, sc2.alpha, sc2.seed, sc2.horizon) == (sc.mu_E, sc.alpha, 3, 0.2)
