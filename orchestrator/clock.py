@@ -36,19 +36,12 @@ class Clock:
         self._seq = itertools.count()
         self._on_advance = on_advance
 
-    def __len__(self) -> int:
-        return len(self._queue)
-
     def schedule(self, t_ns: int, item: Any, priority: int = 0) -> None:
         """Make ``item`` due at ``t_ns`` (>= now); lower ``priority`` first among equal times."""
         if t_ns < self.now:
             raise ClockError(f"virtual clock: {item!r} scheduled at t = {t_ns} ns, before the "
                              f"current instant {self.now} ns; expected a time >= {self.now} ns")
         heapq.heappush(self._queue, (t_ns, priority, next(self._seq), item))
-
-    def peek(self) -> int | None:
-        """The time of the next due item (None when nothing is scheduled)."""
-        return self._queue[0][0] if self._queue else None
 
     def pending(self) -> bool:
         """Whether an item is due before the horizon."""

@@ -38,7 +38,8 @@ log = logging.getLogger(__name__)
 #: Virtual time covered by one monitoring window command (the agents run its checks on their own).
 WINDOW_S = 0.01
 
-__all__ = ["RunOptions", "RunResult", "build_configs", "log_path", "make_swarm", "run", "to_ns"]
+__all__ = ["RunOptions", "RunResult", "ZenohOptions", "build_configs", "log_path", "make_swarm", "run",
+           "to_ns"]
 
 
 def build_configs(scenario: Any, design: Any, rule: str, run: str) -> list[AgentConfig]:

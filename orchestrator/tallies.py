@@ -122,11 +122,3 @@ class Tally:
             "horizon": horizon,
         }
 
-
-def tally(records: Iterable[Record], n_agents: int, conditions: Iterable[str], rule: str | None,
-          horizon: float | None) -> dict[str, Any]:
-    """The counts of ``records`` in one call (what `Tally` gives fed one by one)."""
-    t = Tally(n_agents, conditions)
-    for r in records:
-        t.add(r)
-    return t.result(rule, horizon)
