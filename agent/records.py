@@ -40,6 +40,14 @@ KIND_REPLY = "reply"
 KIND_PUBLICATION = "publication"
 MESSAGE_KINDS = (KIND_QUERY, KIND_REPLY, KIND_PUBLICATION)
 
+#: What became of a message under a network (`MessageRecord.fate`); without one every message is
+#: delivered at the instant it is sent and its record has no fate.
+FATE_DELIVERED = "delivered"
+FATE_LOST = "lost"          # lost on the link (Bernoulli or Gilbert-Elliott draw)
+FATE_OUTAGE = "outage"      # its link was down while it was under way
+FATE_DROPPED = "dropped"    # replaced in a one-slot send queue by a newer message
+FATES = (FATE_DELIVERED, FATE_LOST, FATE_OUTAGE, FATE_DROPPED)
+
 #: The per-agent channels of a log, and the run-wide ones.
 AGENT_CHANNELS = ("message", "event", "state")
 TOPIC_FORMATION = "/formation"
@@ -87,7 +95,11 @@ class EventRecord:
     """Agent ``agent`` sampled p_i at ``t_ns`` under ``condition`` (a declared condition of its
     rule, the paper's equation number, or ``"init"``); ``next_ns`` is the instant it scheduled
     (-1 for monitored rules); ``details`` what the rule measured (T1, T2, phi1, ...; -1.0 stands
-    for an infinite value)."""
+    for an infinite value).
+
+    Under a network (only then): ``t_sample_ns`` is the instant t_k the agent asked (ST) or
+    checked (ET), ``t_ns`` the instant t_a it applied, and ``ages_ns`` the age at t_a of each
+    neighbour value it used, as ``((j, age_ns), ...)`` (-1: never heard from j)."""
 
     t_ns: int
     agent: int
@@ -97,62 +109,103 @@ class EventRecord:
     eps_norm: float
     next_ns: int = -1
     details: dict = field(default_factory=dict)
+    t_sample_ns: int = -1
+    ages_ns: tuple = ()
 
     def to_wire(self) -> list:
-        return [self.t_ns, self.condition, self.p_norm, self.e_norm, self.eps_norm, self.next_ns,
-                self.details]
+        w = [self.t_ns, self.condition, self.p_norm, self.e_norm, self.eps_norm, self.next_ns,
+             self.details]
+        if self.t_sample_ns >= 0:
+            w += [self.t_sample_ns, [list(a) for a in self.ages_ns]]
+        return w
 
     @classmethod
     def from_wire(cls, agent: int, v: list) -> "EventRecord":
+        if len(v) == 9:
+            t_ns, cond, n_p, n_e, n_eps, next_ns, details, t_k, ages = v
+            return cls(t_ns, agent, cond, n_p, n_e, n_eps, next_ns, details, t_k,
+                       tuple((int(j), int(a)) for j, a in ages))
         t_ns, cond, n_p, n_e, n_eps, next_ns, details = v
         return cls(t_ns, agent, cond, n_p, n_e, n_eps, next_ns, details)
 
     def to_json(self) -> dict:
         d = self.details
-        return {"t": self.t_ns / NS, "t_ns": self.t_ns, "agent": self.agent,
-                "condition": self.condition, "p_norm": self.p_norm, "e_norm": self.e_norm,
-                "eps_norm": self.eps_norm,
-                "next_t": self.next_ns / NS if self.next_ns >= 0 else None,
-                "T1": d.get("T1"), "T2": d.get("T2"), "details": d}
+        out = {"t": self.t_ns / NS, "t_ns": self.t_ns, "agent": self.agent,
+               "condition": self.condition, "p_norm": self.p_norm, "e_norm": self.e_norm,
+               "eps_norm": self.eps_norm,
+               "next_t": self.next_ns / NS if self.next_ns >= 0 else None,
+               "T1": d.get("T1"), "T2": d.get("T2"), "details": d}
+        if self.t_sample_ns >= 0:
+            out["t_sample_ns"] = self.t_sample_ns
+            out["neighbours"] = [j for j, _ in self.ages_ns]
+            out["ages_ns"] = [a for _, a in self.ages_ns]
+        return out
 
     @classmethod
     def from_json(cls, r: dict) -> "EventRecord":
         nt = r.get("next_t")
+        ages = zip(r.get("neighbours") or (), r.get("ages_ns") or ())
         return cls(int(r["t_ns"]), int(r["agent"]), str(r["condition"]), float(r["p_norm"]),
                    float(r["e_norm"]), float(r["eps_norm"]),
-                   -1 if nt is None else int(round(float(nt) * NS)), dict(r.get("details") or {}))
+                   -1 if nt is None else int(round(float(nt) * NS)), dict(r.get("details") or {}),
+                   int(r.get("t_sample_ns", -1)),
+                   tuple((int(j), int(a)) for j, a in ages))
 
 
 @dataclass(frozen=True, slots=True)
 class MessageRecord:
-    """One payload of ``nbytes`` bytes that crossed from ``sender`` to ``receiver`` at ``t_ns``."""
+    """One payload of ``nbytes`` bytes that ``sender`` sent to ``receiver`` at ``t_ns``.
+
+    Without a network it arrives at ``t_ns`` and ``fate`` is empty. Under one, ``fate`` is one of
+    `FATES` and ``arrival_ns`` its arrival instant (-1 when it did not arrive); ``resent`` marks
+    a query sent again after a reply timeout."""
 
     t_ns: int
     sender: int
     receiver: int
     kind: str
     nbytes: int
+    arrival_ns: int = -1
+    fate: str = ""
+    resent: bool = False
 
     def to_wire(self) -> list:
+        if self.fate:
+            return [self.t_ns, self.sender, self.receiver, self.kind, self.nbytes,
+                    self.arrival_ns, self.fate, self.resent]
         return [self.t_ns, self.sender, self.receiver, self.kind, self.nbytes]
 
     @classmethod
     def from_wire(cls, v: list) -> "MessageRecord":
         return cls(*v)
 
+    @property
+    def delivered(self) -> bool:
+        """Whether it reached its receiver (always, without a network)."""
+        return not self.fate or self.fate == FATE_DELIVERED
+
     def to_json(self) -> dict:
-        return {"t": self.t_ns / NS, "t_ns": self.t_ns, "sender": self.sender,
-                "receiver": self.receiver, "kind": self.kind, "bytes": self.nbytes}
+        out = {"t": self.t_ns / NS, "t_ns": self.t_ns, "sender": self.sender,
+               "receiver": self.receiver, "kind": self.kind, "bytes": self.nbytes}
+        if self.fate:
+            out["fate"] = self.fate
+            out["arrival_ns"] = self.arrival_ns
+            if self.resent:
+                out["resent"] = True
+        return out
 
     def json_bytes(self) -> bytes:
         """`dumps(self.to_json())`, formatted directly: the hot path of a run's recording."""
+        if self.fate:
+            return dumps(self.to_json())
         return (f'{{"t":{self.t_ns / NS!r},"t_ns":{self.t_ns},"sender":{self.sender},'
                 f'"receiver":{self.receiver},"kind":"{self.kind}","bytes":{self.nbytes}}}').encode()
 
     @classmethod
     def from_json(cls, r: dict) -> "MessageRecord":
+        fate = str(r.get("fate", ""))
         return cls(int(r["t_ns"]), int(r["sender"]), int(r["receiver"]), str(r["kind"]),
-                   int(r["bytes"]))
+                   int(r["bytes"]), int(r.get("arrival_ns", -1)), fate, bool(r.get("resent", False)))
 
 
 @dataclass(frozen=True, slots=True)

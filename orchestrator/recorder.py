@@ -22,7 +22,7 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from agent.records import (AGENT_CHANNELS, TOPIC_ERROR, TOPIC_FORMATION, ErrorRecord, EventRecord,
+from agent.records import (AGENT_CHANNELS, FATES, TOPIC_ERROR, TOPIC_FORMATION, ErrorRecord, EventRecord,
                            MESSAGE_KINDS, FormationRecord, MessageRecord, StateRecord, dumps,
                            topic)
 
@@ -37,7 +37,10 @@ SCHEMAS: dict[str, dict] = {
         "type": "object",
         "properties": {"t": NUM, "t_ns": INT, "sender": INT, "receiver": INT,
                        "kind": {"type": "string", "enum": list(MESSAGE_KINDS)},
-                       "bytes": INT},
+                       "bytes": INT,
+                       # under a network only: what became of it, and when it arrived (-1: never)
+                       "fate": {"type": "string", "enum": list(FATES)}, "arrival_ns": INT,
+                       "resent": {"type": "boolean"}},
         "required": ["t", "t_ns", "sender", "receiver", "kind", "bytes"],
         "additionalProperties": False,
     },
@@ -50,7 +53,11 @@ SCHEMAS: dict[str, dict] = {
                        "p_norm": NUM, "e_norm": NUM, "eps_norm": NUM,
                        "details": {"type": "object", "properties": {"T1": NUM, "T2": NUM, "phi1": NUM,
                                                                     "eps_watched": NUM},
-                                   "additionalProperties": NUM}},
+                                   "additionalProperties": NUM},
+                       # under a network only: the instant asked (or checked), and the age of
+                       # neighbour value used, neighbour by neighbour (-1: never heard from it)
+                       "t_sample_ns": INT, "neighbours": {"type": "array", "items": INT},
+                       "ages_ns": {"type": "array", "items": INT}},
         # Nullable fields (null for ET) are pattern properties: Foxglove's JSON Schema reader
         # rejects a channel whose properties have a list of types ("type": ["number", "null"]).
         "patternProperties": {"^(next_t|T1|T2)$": {"type": ["number", "null"]}},
