@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from mcap.writer import CompressionType, Writer
 
@@ -99,11 +99,24 @@ _CHANNEL_SCHEMA = {"message": "formation_cosim.Message", "event": "formation_cos
                    "state": "formation_cosim.State"}
 
 
-class Recorder:
-    """Writes one run's MCAP file. Always call `finish` (it is safe after a failure)."""
+class Tee(Protocol):
+    """Something that sees every record as it is written (the live view): each channel once,
+    then each message with its log time (virtual ns) and its JSON bytes."""
 
-    def __init__(self, path: str | Path, n_agents: int, metadata: dict[str, Any]) -> None:
+    def channel(self, topic: str, schema_name: str, schema: bytes) -> None: ...
+
+    def message(self, topic: str, t_ns: int, data: bytes) -> None: ...
+
+
+class Recorder:
+    """Writes one run's MCAP file. Always call `finish` (it is safe after a failure).
+    ``tee``, when given, sees every channel and record too (see `Tee`)."""
+
+    def __init__(self, path: str | Path, n_agents: int, metadata: dict[str, Any],
+                 tee: Tee | None = None) -> None:
         self.path = Path(path)
+        self._tee = tee
+        self._topic_of: dict[int, str] = {}
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "wb")
         self._w = Writer(self._f, compression=CompressionType.ZSTD)
@@ -127,6 +140,9 @@ class Recorder:
     def _channel(self, name: str, schema: str) -> int:
         cid = self._w.register_channel(name, "json", self._schema[schema])
         self._chan[name] = cid
+        self._topic_of[cid] = name
+        if self._tee is not None:
+            self._tee.channel(name, schema, dumps(SCHEMAS[schema]))
         return cid
 
     def metadata(self, name: str, value: Any) -> None:
@@ -135,6 +151,8 @@ class Recorder:
 
     def _put(self, cid: int, t_ns: int, data: bytes) -> None:
         self._w.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns)
+        if self._tee is not None:
+            self._tee.message(self._topic_of[cid], t_ns, data)
 
     def message(self, m: MessageRecord) -> None:
         self._put(self._msg[m.sender], m.t_ns, m.json_bytes())

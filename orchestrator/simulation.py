@@ -72,13 +72,15 @@ class RunOptions:
 
     ``path``: the MCAP file (default: `log_path` in ``out_dir``); ``progress``: a progress bar
     on stderr (default: when stderr is a terminal); ``on_start``: called with the swarm once
-    every agent is up (tests use it to disturb a run).
+    every agent is up (tests use it to disturb a run); ``live``: serve the run's channels over
+    the Foxglove WebSocket protocol on this port of 127.0.0.1 while it runs (0: a free port).
     """
 
     path: str | Path | None = None
     out_dir: str | Path = "logs"
     progress: bool | None = None
     on_start: Callable[[Swarm], None] | None = None
+    live: int | None = None
 
 
 @dataclass(frozen=True)
@@ -210,10 +212,15 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
     path = Path(options.path) if options.path is not None else log_path(options.out_dir, scenario, rule)
     conditions = tuple(rule_cls.conditions)
     configs = build_configs(scenario, design, rule, swarm.run)
+    live = None
+    if options.live is not None:
+        from .live import LiveView  # foxglove-sdk, an optional extra
+
+        live = LiveView(options.live)
     rec = Recorder(path, scenario.n_agents, {
         "scenario": scenario.to_dict(), "design": design.to_dict(),
         "run": {"rule": rule, "mode": rule_cls.mode, "conditions": list(conditions)},
-    })
+    }, tee=live)
     tally = Tally(scenario.n_agents, conditions)
     nbrs = {i: tuple(scenario.graph.neighbours(i)) for i in range(1, scenario.n_agents + 1)}
     books = _Books(rec, tally, nbrs)
@@ -264,6 +271,8 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
                 "run_info": {"run_id": swarm.run, "transport": swarm.transport, "wall_time_s": wall,
                              "completed": error is None, "virtual_time_reached_s": clock.now / NS},
             })
+            if live is not None:
+                live.close()
     return result
 
 
