@@ -31,16 +31,20 @@ class Net(Protocol):
     """The agent's view of its neighbours."""
 
     def query(self, payloads: dict[int, bytes],
-              meanwhile: Callable[[], None] | None = None) -> dict[int, bytes]:
+              meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, bytes]:
         """Send one query to each target j and return every reply, keyed by j. ``meanwhile``
         runs once the queries are on their way, before the replies are awaited: the agent's own
-        work overlaps the neighbours' (it must not touch what a neighbour's query reads)."""
+        work overlaps the neighbours' (it must not touch what a neighbour's query reads).
+        ``at_ns``: under a network, the instant the queries arrive (the network's envelope,
+        beside the payload); the targets answer with their state then."""
 
     def publish(self, t_ns: int, payload: bytes) -> None:
         """Publish ``payload`` (the estimate of check ``t_ns``) to all neighbours (monitored rules)."""
 
-    def collect(self, t_ns: int, senders: tuple[int, ...]) -> dict[int, bytes]:
-        """The publications of ``senders`` for check ``t_ns``, waiting for them if need be."""
+    def collect(self, t_ns: int, senders: tuple[int, ...],
+                times: tuple[int, ...] | None = None) -> dict[int, bytes]:
+        """The publications of ``senders`` for check ``t_ns`` (under a network: sender k's of
+        check ``times[k]``, which may be used again), waiting for them if need be."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +88,7 @@ class AgentCore:
         self._pending_event: EventRecord | None = None   # sampled, next instant not yet known
         self._phase1: dict[int, wire.StateReply] = {}
         self._check: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._replies: dict[int, dict[int, wire.StateReply]] = {}   # under a network: j -> answered at -> reply
         self.events: list[EventRecord] = []
         self.messages: list[MessageRecord] = []
         self.telemetry: list[Sample] = []
@@ -125,9 +130,14 @@ class AgentCore:
         return xt, E, x_hat, x_hat - h
 
     # ----------------------------------------------------------------- serving neighbours
-    def serve(self, payload: bytes) -> bytes:
-        """Answer a neighbour's `StateQuery`. Reads the current segment once (thread-safe)."""
+    def serve(self, payload: bytes, at_ns: int | None = None) -> bytes:
+        """Answer a neighbour's `StateQuery` (under a network: as it arrives at ``at_ns``).
+        Reads the current segment once (thread-safe)."""
         q = wire.decode(payload, wire.StateQuery, run=self.run)
+        if at_ns is not None:
+            if at_ns < q.t_ns:
+                raise WireError(f"agent {self.id}: a query sent at {q.t_ns} ns arriving at {at_ns} ns")
+            q = wire.StateQuery(q.run, at_ns, q.sender, q.target, q.phase)
         if q.target != self.id:
             raise WireError(f"agent {self.id} got a query for agent {q.target}")
         if q.sender not in self.weights:
@@ -245,6 +255,73 @@ class AgentCore:
         self._pending_event = None
         self._phase1 = {}
 
+    # ----------------------------------------------------------------- under a network
+    def fetch(self, t_ns: int, targets: list[int], sent: list[int], net: Net) -> None:
+        """Queries sent at ``sent`` reach ``targets`` at ``t_ns``: ask them and hold the replies
+        (the orchestrator decides when, and whether, each reaches this agent)."""
+        if self.mode != "scheduled":
+            raise AgentError(f"agent {self.id}: fetch for a {self.mode} rule")
+        if len(targets) != len(sent) or any(j not in self.weights for j in targets):
+            raise AgentError(f"agent {self.id}: fetch of {targets} (sent at {sent}): expected "
+                             f"neighbours {list(self.neighbour_ids)}, one send instant each")
+        todo = list(zip(targets, sent))
+        while todo:  # a target twice (a query and its re-send arriving together): two rounds
+            once: dict[int, int] = {}
+            rest = []
+            for j, s in todo:
+                (rest.append((j, s)) if j in once else once.__setitem__(j, s))
+            todo = rest
+            payloads = {j: wire.StateQuery(self.run, s, self.id, j, wire.PHASE_SAMPLE).encode()
+                        for j, s in once.items()}
+            raw = net.query(payloads, None, at_ns=t_ns)
+            for j in once:
+                if j not in raw:
+                    raise NeighbourError(f"agent {self.id}: no reply from neighbour {j} at t = {t_ns} ns", j)
+                self._replies.setdefault(j, {})[t_ns] = self._check_reply(j, t_ns, raw[j], True)
+                self.messages.append(MessageRecord(t_ns, j, self.id, KIND_REPLY, len(raw[j])))
+
+    def apply(self, t_ns: int, t_sample_ns: int, use: list[int]) -> None:
+        """The event asked at ``t_sample_ns`` applies at ``t_ns`` with the replies ``use`` names
+        (a neighbour never heard from counts as agreeing: no term in p_i, zero p_j and eps_j)."""
+        if self.mode != "scheduled":
+            raise AgentError(f"agent {self.id}: apply for a {self.mode} rule")
+        if t_sample_ns != self.next_ns or t_ns < t_sample_ns:
+            raise AgentError(f"agent {self.id}: apply at {t_ns} ns of the event asked at "
+                             f"{t_sample_ns} ns; its next instant is {self.next_ns} ns")
+        if len(use) != len(self.neighbour_ids):
+            raise AgentError(f"agent {self.id}: apply names {len(use)} replies; expected "
+                             f"{len(self.neighbour_ids)}")
+        self._telemetry_until(t_ns)
+        xt, E, _, z_i = self._own(t_ns)
+        n, q = self.cfg.n, self.cfg.C.shape[0]
+        terms, nbrs, ages = [], [], []
+        for j, s in zip(self.neighbour_ids, use):
+            w = self.weights[j]
+            if s < 0:
+                nbrs.append((j, w, np.zeros(n), np.zeros(q)))
+                ages.append((j, -1))
+                continue
+            held = self._replies.get(j, {})
+            r = held.get(s)
+            if r is None or s > t_ns:
+                raise AgentError(f"agent {self.id}: apply at {t_ns} ns uses neighbour {j}'s reply "
+                                 f"of {s} ns, which it does not hold")
+            for old in [a for a in held if a < s]:   # never used again: replies used are newer
+                del held[old]
+            terms.append((w, self._z_of(j, s, r.x_hat)))
+            nbrs.append((j, w, np.array(r.p), np.array(r.eps)))
+            ages.append((j, t_ns - s))
+        p = trg.combined_measurement(z_i, terms)
+        eps = self.cfg.C @ E
+        ev = self._resample(t_ns, xt, E, p, eps, self.pending_condition)
+        seg = self.seg
+        d = self.rule.decide(EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, tuple(nbrs)))
+        self.next_ns = t_ns + trg.seconds_to_step_ns(d.dt, self.cfg.horizon_ns + 1)
+        self.pending_condition = d.condition
+        self.events.append(dataclasses.replace(ev, next_ns=self.next_ns,
+                                               details=finite_or_minus_one(d.details),
+                                               t_sample_ns=t_sample_ns, ages_ns=tuple(ages)))
+
     # ----------------------------------------------------------------- monitored rules
     def begin_check(self, t_ns: int) -> bytes:
         """A monitoring check at t: publish x_hat_i(t) to the neighbours (returns the payload)."""
@@ -256,19 +333,28 @@ class AgentCore:
             self.messages.append(MessageRecord(t_ns, self.id, j, KIND_PUBLICATION, len(payload)))
         return payload
 
-    def end_check(self, t_ns: int, received: dict[int, bytes]) -> None:
-        """Evaluate the rule with the neighbours' fresh estimates; resample when it fires."""
+    def end_check(self, t_ns: int, received: dict[int, bytes],
+                  times: dict[int, int] | None = None) -> None:
+        """Evaluate the rule with the neighbours' estimates (fresh ones; under a network those of
+        the instants ``times`` names, a neighbour absent from it never heard from yet: it counts
+        as agreeing); resample when it fires."""
         assert self._check is not None and self._check[0] == t_ns
         _, xt, E, z_i = self._check
         zs = []
+        ages = []
         for j in self.neighbour_ids:
+            s = t_ns if times is None else times.get(j, -1)
+            if s < 0:
+                ages.append((j, -1))
+                continue
             if j not in received:
-                raise NeighbourError(f"agent {self.id}: no estimate from neighbour {j} at t = {t_ns} ns", j)
+                raise NeighbourError(f"agent {self.id}: no estimate from neighbour {j} at t = {s} ns", j)
             m = wire.decode(received[j], wire.Estimate, run=self.run)
-            if m.sender != j or m.t_ns != t_ns or len(m.x_hat) != self.cfg.n:
+            if m.sender != j or m.t_ns != s or len(m.x_hat) != self.cfg.n:
                 raise WireError(f"agent {self.id}: estimate from {m.sender} at {m.t_ns} ns; "
-                                f"expected agent {j} at {t_ns} ns with {self.cfg.n} components")
-            zs.append((self.weights[j], self._z_of(j, t_ns, m.x_hat)))
+                                f"expected agent {j} at {s} ns with {self.cfg.n} components")
+            zs.append((self.weights[j], self._z_of(j, s, m.x_hat)))
+            ages.append((j, t_ns - s))
         p = trg.combined_measurement(z_i, zs)
         eps = self.cfg.C @ E
         if not self.started:
@@ -281,6 +367,8 @@ class AgentCore:
                 return
             ev = dataclasses.replace(self._resample(t_ns, xt, E, p, eps, v.condition),
                                      details=finite_or_minus_one(v.details))
+        if times is not None:
+            ev = dataclasses.replace(ev, t_sample_ns=t_ns, ages_ns=tuple(ages))
         self.events.append(ev)
         self._check = None
 

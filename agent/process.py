@@ -48,6 +48,7 @@ class ZenohNet:
         self.runtime: Runtime | None = None
         self._inbox: dict[tuple[int, int], bytes] = {}
         self._now = 0                     # the last check collected: older estimates are stale
+        self._used: dict[int, int] = {}   # under a network: sender -> newest publication used
         self._conflict: str | None = None
         self._cond = threading.Condition()
         self._publisher = None
@@ -57,9 +58,10 @@ class ZenohNet:
 
     # -- neighbour queries
     def query(self, payloads: dict[int, bytes],
-              meanwhile: Callable[[], None] | None = None) -> dict[int, bytes]:
+              meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, bytes]:
         trace.mark("q0", self.id)
-        pending = {j: self._querier(j).get(payload=p) for j, p in payloads.items()}
+        env = None if at_ns is None else at_ns.to_bytes(8, "little")
+        pending = {j: self._querier(j).get(payload=p, attachment=env) for j, p in payloads.items()}
         if meanwhile is not None:
             meanwhile()
         out: dict[int, bytes] = {}
@@ -75,7 +77,7 @@ class ZenohNet:
             if len(answers) == 1:  # the usual case: the agent core validates it
                 out[j] = answers[0]
             elif answers:  # a foreign queryable on the same key answers too: keep the valid reply
-                self._pick(j, payloads[j], answers, out)
+                self._pick(j, payloads[j], answers, out, at_ns)
             if j not in out:
                 if refusal is not None:
                     raise NeighbourError(f"agent {self.id}: neighbour {j} refused the query: {refusal}", j)
@@ -93,8 +95,9 @@ class ZenohNet:
                 consolidation=self._zenoh.ConsolidationMode.NONE)
         return q
 
-    def _pick(self, j: int, query: bytes, answers: list[bytes], out: dict[int, bytes]) -> None:
-        t_ns = wire.decode(query).t_ns  # type: ignore[attr-defined]
+    def _pick(self, j: int, query: bytes, answers: list[bytes], out: dict[int, bytes],
+              at_ns: int | None = None) -> None:
+        t_ns = wire.decode(query).t_ns if at_ns is None else at_ns  # type: ignore[attr-defined]
         for data in answers:
             try:
                 r = wire.decode(data, wire.StateReply, run=self.run)
@@ -116,7 +119,14 @@ class ZenohNet:
                 if rt is None or rt.core is None:
                     raise AgentError(f"agent {self.id} is not initialised yet")
                 payload = query.payload.to_bytes() if query.payload is not None else b""
-                query.reply(query.key_expr, rt.core.serve(payload))
+                env = query.attachment
+                at_ns = None
+                if env is not None:
+                    raw = env.to_bytes()
+                    if len(raw) != 8:
+                        raise WireError(f"a query envelope of {len(raw)} bytes; expected 8")
+                    at_ns = int.from_bytes(raw, "little")
+                query.reply(query.key_expr, rt.core.serve(payload, at_ns))
                 trace.mark("s1", self.id)
             except AgentError as exc:
                 log.warning(f"agent {self.id}: rejected a state query: {exc}")
@@ -147,6 +157,8 @@ class ZenohNet:
             if m.t_ns < self._now:
                 log.warning(f"agent {self.id}: dropped a stale estimate of agent {j} for {m.t_ns} ns")
                 return
+            if m.t_ns < self._used.get(j, -1):   # under a network: a newer one is in use already
+                return
             seen = self._inbox.get(key)
             if seen is not None and seen != data:
                 self._conflict = f"two different estimates of agent {j} for t = {m.t_ns} ns"
@@ -157,20 +169,29 @@ class ZenohNet:
         assert self._publisher is not None
         self._publisher.put(payload)
 
-    def collect(self, t_ns: int, senders: tuple[int, ...]) -> dict[int, bytes]:
+    def collect(self, t_ns: int, senders: tuple[int, ...],
+                times: tuple[int, ...] | None = None) -> dict[int, bytes]:
+        want = dict(zip(senders, times)) if times is not None else dict.fromkeys(senders, t_ns)
         with self._cond:
             ok = self._cond.wait_for(
-                lambda: self._conflict is not None or all((t_ns, j) in self._inbox for j in senders),
+                lambda: self._conflict is not None or all((want[j], j) in self._inbox for j in senders),
                 timeout=self.timeout)
             if self._conflict is not None:
                 raise AgentError(f"agent {self.id}: {self._conflict} (a foreign publisher on the run's keys)")
             if not ok:
-                missing = [j for j in senders if (t_ns, j) not in self._inbox]
+                missing = [j for j in senders if (want[j], j) not in self._inbox]
                 raise NeighbourError(f"agent {self.id}: neighbours {missing} published no estimate "
-                                     f"for t = {t_ns} ns within {self.timeout:.3g} s (dead or hung?)",
-                                     missing[0])
-            self._now = t_ns
-            return {j: self._inbox.pop((t_ns, j)) for j in senders}
+                                     f"for t = {want[missing[0]]} ns within {self.timeout:.3g} s "
+                                     f"(dead or hung?)", missing[0])
+            if times is None:
+                self._now = t_ns
+                return {j: self._inbox.pop((t_ns, j)) for j in senders}
+            # under a network a publication may serve several checks; older ones never again
+            for j in senders:
+                self._used[j] = want[j]
+            for key in [k for k in self._inbox if k[0] < self._used.get(k[1], -1)]:
+                del self._inbox[key]
+            return {j: self._inbox[want[j], j] for j in senders}
 
     def close(self) -> None:
         """Undeclare what this net declared; each on its own, so one failure does not keep the others."""

@@ -23,10 +23,12 @@ from .errors import AgentError, NeighbourError
 
 @dataclass(frozen=True)
 class Collect:
-    """What a monitoring check waits for: the publications of ``senders`` for check ``t_ns``."""
+    """What a monitoring check waits for: the publications of ``senders`` for check ``t_ns``
+    (under a network: sender k's of check ``times[k]``)."""
 
     t_ns: int
     senders: tuple[int, ...]
+    times: tuple[int, ...] | None = None
 
 
 #: A running command: yields `Collect`, is sent the publications (sender -> payload), returns
@@ -52,7 +54,7 @@ class Runtime:
             need = next(steps)
             while True:
                 try:
-                    got = self.net.collect(need.t_ns, need.senders)
+                    got = self.net.collect(need.t_ns, need.senders, need.times)
                 except Exception as exc:  # handed to the command, which reports it
                     need = steps.throw(exc)
                 else:
@@ -64,7 +66,8 @@ class Runtime:
         """The command ``payload`` as a generator of the publications it waits for."""
         try:
             cmd = wire.decode(payload, (wire.Init, wire.Grant, wire.Schedule, wire.Window,
-                                        wire.Finish, wire.Stop), run=self.run)
+                                        wire.Finish, wire.Stop, wire.Fetch, wire.Apply,
+                                        wire.NetWindow), run=self.run)
             return (yield from self._dispatch(cmd))
         except NeighbourError as exc:
             return self._error(str(exc), exc.neighbour)
@@ -105,6 +108,26 @@ class Runtime:
             for t in core.checks(cmd.t0_ns, cmd.t1_ns):
                 self.net.publish(t, core.begin_check(t))
                 core.end_check(t, (yield Collect(t, core.neighbour_ids)))
+        elif isinstance(cmd, wire.Fetch):
+            core.fetch(cmd.t_ns, cmd.targets, cmd.sent, self.net)
+        elif isinstance(cmd, wire.Apply):
+            core.apply(cmd.t_ns, cmd.t_sample_ns, cmd.use)
+        elif isinstance(cmd, wire.NetWindow):
+            if core.mode != "monitored":
+                raise AgentError(f"agent {self.agent_id}: monitoring window for a {core.mode} rule")
+            checks = core.checks(cmd.t0_ns, cmd.t1_ns)
+            k = len(core.neighbour_ids)
+            if len(cmd.use) != k * len(checks):
+                raise AgentError(f"agent {self.agent_id}: window of {len(checks)} checks with "
+                                 f"{len(cmd.use)} publication instants; expected {k * len(checks)}")
+            for c, t in enumerate(checks):
+                self.net.publish(t, core.begin_check(t))
+                row = cmd.use[c * k:(c + 1) * k]
+                times = {j: s for j, s in zip(core.neighbour_ids, row) if s >= 0}
+                if any(s > t for s in times.values()):
+                    raise AgentError(f"agent {self.agent_id}: check at {t} ns told to use a later publication")
+                got = (yield Collect(t, tuple(times), tuple(times.values()))) if times else {}
+                core.end_check(t, got, times)
         elif isinstance(cmd, wire.Finish):
             core.finish(cmd.t_ns)
         return core.take_report()

@@ -176,6 +176,51 @@ class Window(Message):
 
 @_register
 @dataclass(frozen=True)
+class Fetch(Message):
+    """Under a network, scheduled rules: your queries sent at ``sent[k]`` reach ``targets[k]``
+    now, at ``t_ns``; ask them (they answer with their state at ``t_ns``) and hold the replies
+    until told to apply."""
+
+    TAG: ClassVar[int] = 16
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "ints", "ints")
+    run: str
+    t_ns: int
+    targets: list
+    sent: list
+
+
+@_register
+@dataclass(frozen=True)
+class Apply(Message):
+    """Under a network, scheduled rules: the event asked at ``t_sample_ns`` applies now, at
+    ``t_ns``, with neighbour k's reply answered at ``use[k]`` (neighbours in id order; -1: none
+    ever arrived)."""
+
+    TAG: ClassVar[int] = 17
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "nat", "ints")
+    run: str
+    t_ns: int
+    t_sample_ns: int
+    use: list
+
+
+@_register
+@dataclass(frozen=True)
+class NetWindow(Message):
+    """Under a network, monitored rules: the checks of [t0_ns, t1_ns) as `Window`, each using
+    the publications ``use`` names: for check k and neighbour m (in id order), the instant of
+    the newest publication of that neighbour arrived by the check (-1: none yet), flattened."""
+
+    TAG: ClassVar[int] = 18
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "nat", "ints")
+    run: str
+    t0_ns: int
+    t1_ns: int
+    use: list
+
+
+@_register
+@dataclass(frozen=True)
 class Finish(Message):
     """End of the run at the horizon: deliver the remaining telemetry up to ``t_ns`` inclusive."""
 

@@ -58,6 +58,18 @@ class Clock:
             items.append(heapq.heappop(self._queue)[3])
         return t, items
 
+    def pop_group(self) -> tuple[int, int, list[Any]]:
+        """Advance to the next instant and take the items due then with the lowest priority,
+        in the order they were scheduled: (time, priority, items)."""
+        if not self._queue:
+            raise ClockError("virtual clock: nothing is scheduled")
+        t, prio = self._queue[0][0], self._queue[0][1]
+        self.advance(t)
+        items = []
+        while self._queue and self._queue[0][0] == t and self._queue[0][1] == prio:
+            items.append(heapq.heappop(self._queue)[3])
+        return t, prio, items
+
     def advance(self, t_ns: int) -> None:
         """Move the clock to ``t_ns`` (capped at the horizon); never back."""
         t = min(t_ns, self.horizon_ns)

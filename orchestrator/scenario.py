@@ -42,6 +42,7 @@ from orchestrator.errors import ScenarioError
 from orchestrator.formation import Formation, derive_h_dot, to_sympy
 from orchestrator.graphs import Graph
 from orchestrator.lti import place_observer
+from orchestrator.network import NetworkSpec, read_network
 from orchestrator.scenario_tables import (
     BOTH, CLOCK_RESOLUTION, MAX_AGENTS, MAX_HORIZON, READINGS_14, RUN_ALIASES, RUN_DEFAULTS,
     THRESHOLDS, X0_HIGH, X0_LOW, read_control, read_formation, read_graph, read_initial,
@@ -79,8 +80,9 @@ _SECTIONS = {
     "initial": ("seed", "x", "x_hat"),
     "run": tuple(RUN_DEFAULTS),
     "rule": (),  # any keys: the rules of the run check them
+    "network": (),  # checked by orchestrator.network.read_network
 }
-_ANY_KEYS = ("rule",)
+_ANY_KEYS = ("rule", "network")
 _REQUIRED_SECTIONS = ("model", "observer", "control", "thresholds", "graph", "formation", "initial")
 
 
@@ -124,6 +126,7 @@ class Scenario:
     monitor_period: float
     reading_14: str
     record_period: float
+    network: NetworkSpec | None = None
     _raw: dict = field(repr=False, default_factory=dict)
 
     @property
@@ -166,6 +169,14 @@ class Scenario:
         )
         return _build(raw, self.source, self.name, h_dot_known=self.formation.h_dot
                       if raw.get("formation") == self._raw.get("formation") else None)
+
+    def with_network(self, table: dict | None) -> "Scenario":
+        """A copy whose ``[network]`` table is ``table`` (None: no network), validated again."""
+        raw = copy.deepcopy(self._raw)
+        raw.pop("network", None)
+        if table is not None:
+            raw["network"] = copy.deepcopy(table)
+        return _build(raw, self.source, self.name, h_dot_known=self.formation.h_dot)
 
     def to_dict(self) -> dict:
         """The resolved scenario as JSON-able data, in the TOML layout (load_scenario of its
@@ -210,6 +221,8 @@ class Scenario:
         }
         if self.rule_params:
             out["rule"] = dict(self.rule_params)
+        if self.network is not None:
+            out["network"] = self.network.to_dict()
         return out
 
     def to_toml(self) -> str:
@@ -328,6 +341,7 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
     formation = read_formation(p, t["formation"], "formation" in raw, model, N, run.horizon,
                                h_dot_known)
     seed, x0, xhat0 = read_initial(p, t["initial"], "initial" in raw, N, model.n)
+    network = read_network(p, raw.get("network"), seed, N)
 
     if p:
         raise ScenarioError(p.items, source)
@@ -348,7 +362,7 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
         graph=graph, formation=formation, x0=readonly(x0), xhat0=readonly(xhat0), seed=seed,
         horizon=run.horizon, rule=run.rule, rule_params=rule_params,
         monitor_period=run.monitor_period, reading_14=run.reading_14,
-        record_period=run.record_period, _raw=clean,
+        record_period=run.record_period, network=network, _raw=clean,
     )
 
 

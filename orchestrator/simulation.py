@@ -26,7 +26,9 @@ from agent.config import AgentConfig
 from agent.records import (NS, ErrorRecord, EventRecord, FormationRecord, MessageRecord, Sample,
                            StateRecord)
 
+from . import netloop
 from .clock import Clock, to_ns
+from .network import Network
 from .errors import RunError
 from .metrics import formation_spread
 from .recorder import Recorder
@@ -236,7 +238,16 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         swarm.start(configs)
         if options.on_start is not None:
             options.on_start(swarm)
-        if rule_cls.mode == "scheduled":
+        net = scenario.network
+        pairs = [(i, j) for i in nbrs for j, _ in nbrs[i]]
+        if net is not None and not net.is_ideal(pairs):
+            if rule_cls.mode == "scheduled":
+                netloop.scheduled_loop(swarm, clock, nbrs, absorb, Network(net),
+                                       net.reply_timeout(pairs), net.retries)
+            else:
+                netloop.monitored_loop(swarm, clock, nbrs, to_ns(scenario.monitor_period), WINDOW_S,
+                                       absorb, Network(net), scenario.n)
+        elif rule_cls.mode == "scheduled":
             _scheduled_loop(swarm, clock, nbrs, absorb)
         else:
             _monitored_loop(swarm, clock, sorted(nbrs), to_ns(scenario.monitor_period), absorb)

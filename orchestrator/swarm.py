@@ -79,7 +79,7 @@ class _InProcessNet:
         self.id = agent_id
 
     def query(self, payloads: dict[int, bytes],
-              meanwhile: Callable[[], None] | None = None) -> dict[int, bytes]:
+              meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, bytes]:
         if meanwhile is not None:
             meanwhile()
         out = {}
@@ -87,19 +87,24 @@ class _InProcessNet:
             core = self.swarm.runtimes[j].core
             if core is None:
                 raise NeighbourError(f"agent {j} is not initialised", j)
-            out[j] = core.serve(p)
+            out[j] = core.serve(p, at_ns)
         return out
 
     def publish(self, t_ns: int, payload: bytes) -> None:
         self.swarm.mailbox[t_ns, self.id] = payload
 
-    def collect(self, t_ns: int, senders: tuple[int, ...]) -> dict[int, bytes]:
+    def collect(self, t_ns: int, senders: tuple[int, ...],
+                times: tuple[int, ...] | None = None) -> dict[int, bytes]:
         box = self.swarm.mailbox
-        missing = [j for j in senders if (t_ns, j) not in box]
+        want = dict(zip(senders, times)) if times is not None else dict.fromkeys(senders, t_ns)
+        missing = [j for j in senders if (want[j], j) not in box]
         if missing:
             raise NeighbourError(f"agent {self.id}: neighbours {missing} published no estimate "
-                                 f"for t = {t_ns} ns", missing[0])
-        return {j: box[t_ns, j] for j in senders}
+                                 f"for t = {want[missing[0]]} ns", missing[0])
+        if times is not None:
+            for j in senders:
+                self.swarm.used[self.id, j] = want[j]
+        return {j: box[want[j], j] for j in senders}
 
 
 class InProcessSwarm:
@@ -115,6 +120,8 @@ class InProcessSwarm:
         self.run = run or new_run_id()
         self.runtimes: dict[int, Runtime] = {}
         self.mailbox: dict[tuple[int, int], bytes] = {}   # (t_ns, sender) -> publication
+        # under a network: (receiver, sender) -> the newest publication the receiver used
+        self.used: dict[tuple[int, int], int] = {}
 
     def start(self, configs: list[AgentConfig]) -> None:
         for cfg in configs:
@@ -135,11 +142,17 @@ class InProcessSwarm:
             running = {i: running[i] for i in waiting}
             for i, need in waiting.items():
                 try:
-                    sends[i] = self.runtimes[i].net.collect(need.t_ns, need.senders)
+                    sends[i] = self.runtimes[i].net.collect(need.t_ns, need.senders, need.times)
                 except NeighbourError as exc:
                     out[i] = _throw(running.pop(i), exc)
-            collected = {w.t_ns for w in waiting.values()}  # every agent of a check has it now
-            for key in [k for k in self.mailbox if k[0] in collected]:
+            if not self.used:
+                collected = {w.t_ns for w in waiting.values()}  # every agent of a check has it now
+                for key in [k for k in self.mailbox if k[0] in collected]:
+                    del self.mailbox[key]
+        if self.used:  # under a network: keep what a receiver may still use (newest arrived)
+            floor = {j: min(self.used.get((i, j), -1) for i in rt.core.neighbour_ids)
+                     for j, rt in self.runtimes.items() if rt.core is not None}
+            for key in [k for k in self.mailbox if k[0] < floor.get(k[1], -1)]:
                 del self.mailbox[key]
         return {i: _decode_report(i, out[i], self.run, what) for i in sorted(out)}
 
