@@ -29,7 +29,7 @@ from agent.records import (NS, ErrorRecord, EventRecord, FormationRecord, Messag
 from . import netloop
 from .clock import Clock, to_ns
 from .network import Network
-from .errors import RunError
+from .errors import RunDiverged, RunError
 from .metrics import formation_spread
 from .recorder import Recorder
 from .swarm import InProcessSwarm, Swarm, ZenohSwarm
@@ -39,6 +39,9 @@ log = logging.getLogger(__name__)
 
 #: Virtual time covered by one monitoring window command (the agents run its checks on their own).
 WINDOW_S = 0.01
+
+#: A run diverges when D(t) exceeds this many times max(D(0), 1), or is not finite.
+DIVERGENCE_FACTOR = 1e4
 
 __all__ = ["RunOptions", "RunResult", "ZenohOptions", "build_configs", "log_path", "make_swarm", "run",
            "to_ns"]
@@ -119,6 +122,7 @@ class RunResult:
     tallies: dict = field(repr=False)
     wall_time_s: float
     horizon: float
+    diverged: dict | None = None    # {"t": s, "D": value or None} when the formation diverged
 
     @property
     def conditions(self) -> tuple[str, ...]:
@@ -145,6 +149,10 @@ class RunResult:
         return self.tallies["min_inter_event_s"]
 
 
+def finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
 def log_path(out_dir: str | Path, scenario: Any, rule: str) -> Path:
     seed = f"seed{scenario.seed}" if scenario.seed is not None else "x0"
     return Path(out_dir) / f"{scenario.name}_{rule}_{seed}.mcap"
@@ -163,6 +171,7 @@ class _Books:
         self.nbrs = nbrs
         self.n = len(nbrs)
         self.pending: dict[int, dict[int, Sample]] = {}
+        self.bound: float | None = None   # D beyond which the run has diverged (set at t = 0)
 
     def __call__(self, reports: dict[int, wire.Report]) -> None:
         rec, tally = self.rec, self.tally
@@ -196,9 +205,17 @@ class _Books:
                 self.rec.state(StateRecord(
                     g, i, s.x, s.x_hat, s.z, float(np.linalg.norm(p)),
                     float(np.linalg.norm(np.array(s.p_held) - p)), float(np.linalg.norm(s.eps))))
-            f = FormationRecord(g, formation_spread(Z))
-            self.rec.formation(f)
-            self.tally.formation(f)
+            D = formation_spread(Z)
+            if self.bound is None:
+                self.bound = DIVERGENCE_FACTOR * max(D, 1.0) if math.isfinite(D) else 0.0
+            if math.isfinite(D):  # JSON holds no NaN or inf: such a D is said in the error
+                f = FormationRecord(g, D)
+                self.rec.formation(f)
+                self.tally.formation(f)
+            if not math.isfinite(D) or D > self.bound:
+                raise RunDiverged(f"the formation diverged: D = {D:.4g} at t = {g / NS:.6g} s "
+                                  f"(bound {self.bound:.4g} = {DIVERGENCE_FACTOR:g} x max(D(0), 1))",
+                                  g / NS, D)
 
 
 def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
@@ -234,6 +251,7 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
     absorb = _Absorber(books, threaded=swarm.transport == "zenoh")
     wall0 = time.perf_counter()
     error: BaseException | None = None
+    diverged: RunDiverged | None = None
     try:
         swarm.start(configs)
         if options.on_start is not None:
@@ -254,6 +272,10 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         absorb(swarm.command({i: wire.Finish(swarm.run, horizon_ns).encode() for i in nbrs}, "Finish"))
         absorb.drain()
         clock.advance(horizon_ns)
+    except RunDiverged as exc:  # a result, not a failure: the run stops there, its log finished
+        diverged = exc
+        absorb.drain(reraise=False)
+        rec.error(ErrorRecord(clock.now, None, f"RunDiverged: {exc}"))
     except BaseException as exc:
         error = exc
         absorb.drain(reraise=False)  # everything received is recorded before the error record
@@ -274,14 +296,16 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         finally:
             absorb.drain(reraise=False)
             wall = time.perf_counter() - wall0
+            div = None if diverged is None else {"t": diverged.t, "D": finite_or_none(diverged.D)}
             result = RunResult(rule=rule, transport=swarm.transport, path=path, run_id=swarm.run,
                                tallies=tally.result(rule, scenario.horizon), wall_time_s=wall,
-                               horizon=scenario.horizon)
-            rec.finish({
-                "tallies": result.tallies,
-                "run_info": {"run_id": swarm.run, "transport": swarm.transport, "wall_time_s": wall,
-                             "completed": error is None, "virtual_time_reached_s": clock.now / NS},
-            })
+                               horizon=scenario.horizon, diverged=div)
+            info = {"run_id": swarm.run, "transport": swarm.transport, "wall_time_s": wall,
+                    "completed": error is None and diverged is None,
+                    "virtual_time_reached_s": clock.now / NS}
+            if div is not None:
+                info["diverged"] = div
+            rec.finish({"tallies": result.tallies, "run_info": info})
             if live is not None:
                 live.close()
     return result

@@ -4,7 +4,9 @@
 a log read back, and `Tally.result` gives the object ``count --json`` prints: per agent the
 triggers by condition (the paper's Tables 1 and 2; the initial sample at t = 0 is not a trigger),
 the messages sent and received by kind with their bytes, the mean and minimum inter-event times;
-the totals; the settling times of D(t).
+the totals; the settling times of D(t). Under a network (only then, so that a run without one
+keeps its counts as they were) also the messages delivered, lost and re-sent, and the age of the
+neighbour values used at the events (mean and max, in seconds).
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from .metrics import settling_report
 
 
 class _AgentCounts:
-    __slots__ = ("triggers", "sent", "received", "bytes_sent", "bytes_received", "sample_times")
+    __slots__ = ("triggers", "sent", "received", "bytes_sent", "bytes_received", "sample_times",
+                 "delivered", "lost", "resent", "ages", "unheard")
 
     def __init__(self) -> None:
         self.triggers: Counter = Counter()
@@ -29,6 +32,11 @@ class _AgentCounts:
         self.bytes_sent = 0
         self.bytes_received = 0
         self.sample_times: list[int] = []
+        self.delivered = 0       # of the messages it sent (under a network)
+        self.lost = 0
+        self.resent = 0
+        self.ages: list[int] = []   # ns, of each neighbour value used at its events
+        self.unheard = 0            # neighbour values it had never received when it used them
 
 
 class Tally:
@@ -40,6 +48,7 @@ class Tally:
         self._t: list[float] = []
         self._D: list[float] = []
         self.last_ns = 0
+        self.network = False       # a record of the run carried a network's fate or ages
 
     def _of(self, i: int) -> _AgentCounts:
         a = self._agents.get(i)
@@ -62,11 +71,26 @@ class Tally:
         if ev.condition != COND_INIT:
             a.triggers[ev.condition] += 1
         a.sample_times.append(ev.t_ns)
+        if ev.t_sample_ns >= 0:
+            self.network = True
+            for _, age in ev.ages_ns:
+                if age >= 0:
+                    a.ages.append(age)
+                else:
+                    a.unheard += 1
 
     def message(self, m: MessageRecord) -> None:
         s, d = self._of(m.sender), self._of(m.receiver)
         s.sent[m.kind] += 1
         s.bytes_sent += m.nbytes
+        if m.fate:
+            self.network = True
+            if m.resent:
+                s.resent += 1
+            if not m.delivered:
+                s.lost += 1
+                return
+            s.delivered += 1
         d.received[m.kind] += 1
         d.bytes_received += m.nbytes
 
@@ -88,7 +112,7 @@ class Tally:
                 by_cond.setdefault(c, int(k))
             times = a.sample_times
             gaps = np.diff(np.array(times, dtype=np.int64)) if len(times) > 1 else None
-            rows.append({
+            row: dict[str, Any] = {
                 "id": i,
                 "triggers": {"total": sum(by_cond.values()), "by_condition": by_cond},
                 "messages": {
@@ -101,7 +125,17 @@ class Tally:
                     "mean_s": float(gaps.mean() / NS) if gaps is not None else None,
                     "min_s": float(gaps.min() / NS) if gaps is not None else None,
                 },
-            })
+            }
+            if self.network:
+                m = row["messages"]
+                m["delivered"], m["lost"], m["resent"] = a.delivered, a.lost, a.resent
+                ages = np.array(a.ages, dtype=np.float64) / NS
+                row["age_of_information"] = {
+                    "mean_s": float(ages.mean()) if ages.size else None,
+                    "max_s": float(ages.max()) if ages.size else None,
+                    "uses": int(ages.size), "never_heard": a.unheard,
+                }
+            rows.append(row)
         return rows
 
     def result(self, rule: str | None, horizon: float | None) -> dict[str, Any]:
@@ -109,7 +143,7 @@ class Tally:
         rows = self.agent_rows()
         mins = [r["inter_event"]["min_s"] for r in rows if r["inter_event"]["min_s"] is not None]
         t, D = self.formation_series
-        return {
+        out = {
             "rule": rule,
             "strategy": rule,
             "conditions": list(self.conditions),
@@ -121,4 +155,13 @@ class Tally:
             "min_inter_event_s": min(mins) if mins else None,
             "horizon": horizon,
         }
+        if self.network:
+            tot = out["totals"]
+            for k in ("delivered", "lost", "resent"):
+                tot[k] = sum(r["messages"][k] for r in rows)
+            ages = np.concatenate([np.array(self._of(r["id"]).ages, dtype=np.float64) for r in rows]
+                                  or [np.zeros(0)]) / NS
+            tot["age_of_information"] = {"mean_s": float(ages.mean()) if ages.size else None,
+                                         "max_s": float(ages.max()) if ages.size else None}
+        return out
 
