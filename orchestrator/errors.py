@@ -37,5 +37,20 @@ class RunError(OrchestratorError):
         self.agent = agent
 
 
+class RunDiverged(RunError):
+    """The formation diverged: D(t) grew past the run's bound, or stopped being finite. The run
+    stops there and its log is finished; ``t`` is the grid instant (s) and ``D`` the value."""
+
+    def __init__(self, message: str, t: float, D: float) -> None:
+        super().__init__(message)
+        self.t = t
+        self.D = D
+
+
 class LogError(OrchestratorError):
     """An MCAP log cannot be read as a log of this tool."""
+
+
+class LiveError(OrchestratorError):
+    """The live view (Foxglove WebSocket server) cannot start: foxglove-sdk is not installed,
+    or the port is taken."""
