@@ -9,12 +9,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import signal
 import sys
 import threading
 from typing import Sequence
 
 from .errors import LogError, OrchestratorError, RunError, ScenarioError
+from .outpaths import OutputPathError
 
 #: Subcommands, in the order --help lists them.
 COMMANDS = ["run", "design", "count", "replay", "plot", "compare", "sweep", "bench"]
@@ -26,7 +28,21 @@ EXAMPLES = """examples:
 """
 
 
+#: What a negative number looks like on the command line: -1, -.5, -1e-4, -2.5E+3, -inf, -nan.
+#: argparse itself takes only -1 and -.5 for numbers, and anything else that starts with "-"
+#: (such as -1e-4) for an option, so that ``--monitor-period -1e-4`` ended in "expected one
+#: argument" instead of reaching the check of the value.
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$",
+                             re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        # argparse's own test (a private attribute, read when it sorts options from values):
+        # negative numbers of every form are values, to be judged by the option that takes them
+        self._negative_number_matcher = NEGATIVE_NUMBER
+
     def error(self, message: str) -> None:  # exit 2 with a one-line message, as argparse does
         self.print_usage(sys.stderr)
         self.exit(2, f"{self.prog}: error: {message}\n")
@@ -83,6 +99,29 @@ def _on_sigterm(signum: int, frame: object) -> None:
     raise Terminated()
 
 
+def scenario_message(exc: ScenarioError) -> str:
+    """What the command line prints of a `ScenarioError`: its problems with their values as
+    written in TOML (`orchestrator.validate.format_problem`); a single problem with a
+    command-line option (``--monitor-period = -0.0001: expected a number > 0``) on one line."""
+    from .validate import format_problem, format_problems
+
+    problems = list(exc.problems)
+    if len(problems) == 1:
+        field, value, expected = problems[0]
+        if field.startswith("-") or exc.source in (field, "command line"):
+            return format_problem(field, value, expected)
+    return format_problems(problems, exc.source)
+
+
+def _path_message(exc: OSError) -> str:
+    name = exc.filename if exc.filename is not None else "?"
+    if isinstance(exc, FileExistsError):
+        return f"{name}: is a file, not a directory; expected a directory"
+    if isinstance(exc, NotADirectoryError):
+        return f"{name}: a part of this path is a file, not a directory"
+    return f"{name}: is a directory; expected a file"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser, modules = _parser()
     args = parser.parse_args(argv)
@@ -92,8 +131,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return modules[args.command].run(args)
-    except (ScenarioError, LogError) as exc:
+    except ScenarioError as exc:
+        print(f"error: {scenario_message(exc)}", file=sys.stderr)
+        return 2
+    except (LogError, OutputPathError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (FileExistsError, NotADirectoryError, IsADirectoryError) as exc:
+        print(f"error: {_path_message(exc)}", file=sys.stderr)  # a path the checks did not see
         return 2
     except RunError as exc:
         print(f"error: run failed: {exc}", file=sys.stderr)

@@ -381,11 +381,31 @@ def _checks(s, P, AGC, eig_AGC, norm_AGC, peak, peak_t, lam2, lamN, a_max, M1, M
         if mk is None or tk is None or M1 is None or Mk is None:
             add(label, eq, None, f"needs {label.split()[0]}, {tname} and a")
             return
-        f = -Mk / M1 if M1 != 0 else math.inf
+        m = label.split()[0]
+        mname = "M2" if m == "m1" else "M3"
+        given = f"{m} = {mk:g} given"
+        if M1 == 0:
+            add(label, eq, False, f"no {m} can hold: M1 = 0 leaves -{mname}/M1 undefined "
+                f"(M1 < 0 needed), {given}")
+            return
+        f = -Mk / M1
         lo, hi = f * tk * tk, f * (1 - tk) * (1 - tk)  # no ** : a huge tau must give inf, not raise
-        held = lo < mk < hi if M1 != 0 else False
-        add(label, eq, held, f"{lo:.4g} < {label.split()[0]} < {hi:.4g} required "
-            f"(-M/M1 = {f:.4g}, {tname} = {tk:g}), {label.split()[0]} = {mk:g} given")
+        if lo < hi:
+            add(label, eq, lo < mk < hi, f"{lo:.4g} < {m} < {hi:.4g} required "
+                f"(-{mname}/M1 = {f:.4g}, {tname} = {tk:g}), {given}")
+            return
+        # (-M/M1) tname^2 < m < (-M/M1) (1 - tname)^2 has no solution: say why
+        if not f > 0:
+            if M1 > 0:
+                why = f"-{mname}/M1 = {f:.4g} < 0 as M1 = {M1:+.4g} > 0 (M1 < 0 needed)"
+            else:
+                why = f"-{mname}/M1 = {f:.4g} <= 0 as {mname} = {Mk:.4g} <= 0 ({mname} > 0 needed)"
+        elif math.isinf(f) or math.isnan(lo) or math.isnan(hi):
+            why = f"-{mname}/M1 = {f:.4g}: M1 = {M1:+.4g} is too close to 0"
+        else:
+            why = f"{tname} = {tk:g} >= 0.5"
+        add(label, eq, False, f"empty interval, no {m} holds: (-{mname}/M1) {tname}^2 = {lo:.4g} "
+            f"is not below (-{mname}/M1) (1 - {tname})^2 = {hi:.4g}, since {why}; {given}")
 
     m_range("m1 range", "(13)", s.m1, s.tau, M2, "tau")
     m_range("m2 range", "(14)", s.m2, s.sigma, M3, "sigma")
@@ -425,7 +445,7 @@ def require_runnable(d: Design) -> None:
     """Raise ScenarioError at ``thresholds`` if mu_e / mu_E could not be resolved."""
     if not d.runnable:
         raise ScenarioError(
-            [("thresholds", {"mu_e": d.mu_e, "mu_E": d.mu_E},
+            [("thresholds", {k: v for k, v in (("mu_e", d.mu_e), ("mu_E", d.mu_E)) if v is not None},
               "mu_e and mu_E cannot be resolved: " + (d.mu_note or "not given")
               + "; give thresholds.mu_e and thresholds.mu_E explicitly")],
             d.scenario_name,

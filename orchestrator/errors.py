@@ -17,13 +17,9 @@ class ScenarioError(OrchestratorError):
     def __init__(self, problems: list[tuple[str, object, str]], source: str = "scenario") -> None:
         self.problems = list(problems)
         self.source = source
-        lines = [f"{source}: {len(self.problems)} problem(s):"]
-        for field, value, expected in self.problems:
-            shown = repr(value)
-            if len(shown) > 120:
-                shown = shown[:117] + "..."
-            lines.append(f"  {field} = {shown}: {expected}")
-        super().__init__("\n".join(lines))
+        from .validate import format_problems
+
+        super().__init__(format_problems(self.problems, source))
 
 
 class RunError(OrchestratorError):

@@ -20,7 +20,7 @@ import numpy as np
 
 from agent.errors import ExpressionError
 from agent.expressions import Expr, FormationExpr, parse, parse_vector
-from orchestrator.validate import Problem, Problems, readonly
+from orchestrator.validate import Problem, Problems, readonly, toml_text
 
 __all__ = [
     "FD_RTOL",
@@ -94,7 +94,7 @@ def to_sympy(expr: Expr):
                 return a * b
             if op == "/":
                 if b.is_zero:
-                    raise ExpressionError(f"expression {expr.text!r} divides by zero")
+                    raise ExpressionError(f"expression {toml_text(expr.text)} divides by zero")
                 return a / b
             if a.is_number and b.is_number:
                 try:
@@ -103,7 +103,7 @@ def to_sympy(expr: Expr):
                     size = math.inf
                 if not size < 300:
                     raise ExpressionError(
-                        f"expression {expr.text!r}: the constant power ({a})**({b}) overflows"
+                        f"expression {toml_text(expr.text)}: the constant power ({a})**({b}) overflows"
                     )
             return a**b
         if tag == "call":
@@ -124,14 +124,14 @@ def derive_h_dot(expr: Expr) -> Expr:
         text = str(d)
     except RecursionError:  # sympy walks its trees recursively; deep nesting exhausts the stack
         raise ExpressionError(
-            f"expression {expr.text[:60]!r}... is nested too deeply to differentiate; "
+            f"expression {toml_text(expr.text[:60])}... is nested too deeply to differentiate; "
             "give formation.h_dot explicitly or simplify it"
         ) from None
     try:
         return parse(text)
     except ExpressionError as exc:
         raise ExpressionError(
-            f"the derivative of {expr.text!r} is {text[:200]!r}, which is not in the expression "
+            f"the derivative of {toml_text(expr.text)} is {toml_text(text[:200])}, which is not in the expression "
             f"language ({exc}); give formation.h_dot explicitly"
         ) from None
 
@@ -275,7 +275,7 @@ def check_formation(formation: Formation, horizon: float, *, h_dot_given: bool) 
     if worst_fd[0] > FD_RTOL:
         _, i, t, k = worst_fd
         return (f"{h_dot_field}[{k}]", formation.h_dot[k],
-                f"is not the time derivative of formation.h[{k}] = {formation.h[k]!r}: "
+                f"is not the time derivative of formation.h[{k}] = {toml_text(formation.h[k])}: "
                 f"at agent {i}, t = {t:.6g} it differs from a central difference by "
                 f"{worst_fd[0]:.3g} (relative)")
     tol = FEASIBILITY_RTOL * (1.0 + scale)

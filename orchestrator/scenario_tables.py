@@ -28,6 +28,7 @@ from orchestrator.lti import (
 )
 from orchestrator.validate import (
     Problems, cols, integer, is_finite, is_number, matrix, poles as valid_poles, real, rows,
+    toml_text,
 )
 
 __all__ = [
@@ -319,20 +320,20 @@ def _graph_family(p: Problems, g: dict, n: int | None) -> Graph | None:
         return None
     if n is None:
         if "n" not in g:
-            p.add("graph.n", None, f"missing; expected the number of agents for family {fam!r}")
+            p.add("graph.n", None, f"missing; expected the number of agents for family {toml_text(fam)}")
         return None
     params = {}
     for key in ("chords", "step", "seed", "max_degree", "extra_edges"):
         if key in g:
             if key not in _FAMILY_PARAMS[fam]:
-                p.add(f"graph.{key}", g[key], f"not a parameter of family {fam!r}")
+                p.add(f"graph.{key}", g[key], f"not a parameter of family {toml_text(fam)}")
             else:
                 params[key] = g[key]
     if fam == "random_connected" and "seed" not in g:
-        p.add("graph.seed", None, "missing; expected a seed for family 'random_connected'")
+        p.add("graph.seed", None, "missing; expected a seed for family \"random_connected\"")
         return None
     if fam == "ring_chords" and not params:
-        p.add("graph", g, "expected graph.chords or graph.step for family 'ring_chords'")
+        p.add("graph", g, "expected graph.chords or graph.step for family \"ring_chords\"")
         return None
     try:
         return graphs.family(fam, n, **params)
@@ -378,7 +379,7 @@ def read_run(p: Problems, t: dict) -> Run:
               f"expected a period < the horizon ({horizon:g} s)")
     reading = run["reading_14"]
     if reading not in READINGS_14:
-        p.add("run.reading_14", reading, f"expected one of {', '.join(map(repr, READINGS_14))}")
+        p.add("run.reading_14", reading, f"expected one of {', '.join(map(toml_text, READINGS_14))}")
     record = real(p, "run.record_period", run["record_period"], positive=True)
     if record is not None and record < CLOCK_RESOLUTION:
         p.add("run.record_period", run["record_period"],
@@ -407,8 +408,8 @@ def _rule_name(p: Problems, t: dict) -> str | None:
         except RuleError as exc:  # a plugin that cannot be imported
             p.add(f"run.{key}", name, str(exc))
             return None
-    p.add(f"run.{key}", name, "expected 'both' or a registered triggering rule "
-          f"({', '.join(map(repr, agent_rules.rule_names()))})")
+    p.add(f"run.{key}", name, "expected \"both\" or a registered triggering rule "
+          f"({', '.join(map(toml_text, agent_rules.rule_names()))})")
     return None
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import math
 import queue
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ from .clock import Clock, to_ns
 from .network import Network
 from .errors import RunDiverged, RunError
 from .metrics import formation_spread
+from .progress import Progress
 from .recorder import Recorder
 from .swarm import InProcessSwarm, Swarm, ZenohSwarm
 from .tallies import Tally
@@ -75,8 +75,8 @@ def build_configs(scenario: Any, design: Any, rule: str, run: str) -> list[Agent
 class RunOptions:
     """How a run is recorded and watched (where the agents live is the swarm's business).
 
-    ``path``: the MCAP file (default: `log_path` in ``out_dir``); ``progress``: a progress bar
-    on stderr (default: when stderr is a terminal); ``on_start``: called with the swarm once
+    ``path``: the MCAP file (default: `log_path` in ``out_dir``); ``progress``: on stderr, a
+    bar on a terminal, else a line per 10 % of virtual time (default; False: none); ``on_start``: called with the swarm once
     every agent is up (tests use it to disturb a run); ``live``: serve the run's channels over
     the Foxglove WebSocket protocol on this port of 127.0.0.1 while it runs (0: a free port).
     """
@@ -236,17 +236,22 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         from .live import LiveView  # foxglove-sdk, an optional extra
 
         live = LiveView(options.live)
-    rec = Recorder(path, scenario.n_agents, {
-        "scenario": scenario.to_dict(), "design": design.to_dict(),
-        "run": {"rule": rule, "mode": rule_cls.mode, "conditions": list(conditions)},
-    }, tee=live)
+    try:
+        rec = Recorder(path, scenario.n_agents, {
+            "scenario": scenario.to_dict(), "design": design.to_dict(),
+            "run": {"rule": rule, "mode": rule_cls.mode, "conditions": list(conditions)},
+        }, tee=live)
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
     tally = Tally(scenario.n_agents, conditions)
     nbrs = {i: tuple(scenario.graph.neighbours(i)) for i in range(1, scenario.n_agents + 1)}
     books = _Books(rec, tally, nbrs)
     horizon_ns = to_ns(scenario.horizon)
-    progress = sys.stderr.isatty() if options.progress is None else options.progress
-    bar = _progress_bar(scenario.horizon, f"{rule} ({swarm.transport})") if progress else None
-    clock = Clock(horizon_ns, (lambda t: bar.update(t / NS - bar.n)) if bar is not None else None)
+    progress = options.progress is not False  # None: a bar on a terminal, else a line per 10 %
+    bar = Progress(scenario.horizon, f"{rule} ({swarm.transport})") if progress else None
+    clock = Clock(horizon_ns, (lambda t: bar.update_to(t / NS)) if bar is not None else None)
     # Over Zenoh the orchestrator mostly waits for agents: record on a second thread meanwhile.
     absorb = _Absorber(books, threaded=swarm.transport == "zenoh")
     wall0 = time.perf_counter()
@@ -309,14 +314,6 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
             if live is not None:
                 live.close()
     return result
-
-
-def _progress_bar(horizon: float, desc: str):
-    from tqdm import tqdm
-
-    return tqdm(total=horizon, unit="s", desc=desc, leave=False,
-                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} s virtual "
-                           "[{elapsed}<{remaining}]")
 
 
 class _Absorber:

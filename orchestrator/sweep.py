@@ -17,13 +17,13 @@ from __future__ import annotations
 import itertools
 import json
 import multiprocessing
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from .errors import ScenarioError
+from .outpaths import output_dir, refuse_existing
 
 #: Sweepable parameters: name -> (section, key) of the scenario's TOML layout (`Scenario.to_dict`).
 SWEEPABLE: dict[str, tuple[str, str]] = {
@@ -211,12 +211,16 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
               params: dict[str, list[float]] | None = None, *, horizon: float | None = None,
               transport: str = "inprocess", out_dir: str | Path = "logs/sweep",
               progress: bool | None = None, on_row: Callable[[SweepRow], None] | None = None,
-              jobs: int = 1) -> Sweep:
+              jobs: int = 1, overwrite: bool = True) -> Sweep:
     """Run every (parameters, seed, rule) combination of a scenario; returns the `Sweep`.
 
-    Logs go to ``out_dir`` as ``<scenario>_<rule>_seed<N>[_<param>-<value>...].mcap``. ``jobs``
-    > 1 runs that many in-process runs at once in forked worker processes (one per core is what a
-    run can use); the rows, their order and the logs are the same as with ``jobs = 1``.
+    Logs go to ``out_dir`` as ``<scenario>_<rule>_seed<N>[_<param>-<value>...].mcap``; with
+    ``overwrite = False`` (the command line's default) a log that exists already is refused
+    before any run starts (`orchestrator.outpaths.OutputPathError`), as is an ``out_dir``
+    that is a file. ``jobs`` > 1 runs that many in-process runs at once in forked worker
+    processes (one per core is what a run can use); the rows, their order and the logs are the
+    same as with ``jobs = 1``. ``progress``: None shows it on stderr (a bar on a terminal, else
+    a line per 10 % of the runs, `orchestrator.progress.Progress`), False not at all.
     """
     from agent.rules import RuleError, get_rule, load_plugins
 
@@ -242,8 +246,7 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
     if problems:
         raise ScenarioError(problems, "--rules")
     sw = Sweep(base.name, base.horizon, transport, list(rules), list(seeds), params)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_dir(out_dir, "--out", "the MCAP logs")
     tasks: list[_Task] = []
     for combo in sw.combos():
         given = {**base.rule_params,
@@ -262,17 +265,17 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
                 tasks.append(_Task(rule, seed, dict(combo), sc, dz, transport,
                                    out_dir / f"{sc.name}_{rule}_seed{seed}{tag}.mcap", tag))
     jobs = min(jobs, len(tasks)) if tasks else 1
-    if progress is None:
-        progress = sys.stderr.isatty()
     if jobs > 1 and "fork" not in multiprocessing.get_all_start_methods():
         raise ScenarioError([("--jobs", jobs, "expected 1 on this platform (no fork)")], "--jobs")
+    refuse_existing([t.path for t in tasks], overwrite,
+                    elsewhere="--out DIR for another directory")
+    output_dir(out_dir, "--out", "the MCAP logs", create=True)
     bar = None
-    if progress:
-        from tqdm import tqdm
+    if progress is not False:
+        from .progress import Progress
 
-        if jobs > 1:
-            tqdm.monitor_interval = 0  # no monitor thread: the workers fork from this process
-        bar = tqdm(total=len(tasks), unit="run", desc="sweep", leave=False)
+        # no tqdm monitor thread when the workers fork from this process
+        bar = Progress(len(tasks), "sweep", unit="run", monitor=jobs == 1)
 
     def one_by_one() -> Iterator[SweepRow]:
         for task in tasks:

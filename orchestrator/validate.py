@@ -8,7 +8,9 @@ collector, so that a loader can go on and report every problem of a file at once
 
 from __future__ import annotations
 
+import datetime
 import math
+import re
 
 import numpy as np
 
@@ -16,6 +18,8 @@ __all__ = [
     "Problem",
     "Problems",
     "cols",
+    "format_problem",
+    "format_problems",
     "is_finite",
     "is_number",
     "integer",
@@ -24,6 +28,7 @@ __all__ = [
     "readonly",
     "real",
     "rows",
+    "toml_text",
 ]
 
 #: One problem: the field (a dotted path), its value, and what was expected.
@@ -96,7 +101,7 @@ def matrix(p: Problems, name: str, value: object) -> np.ndarray | None:
     ):
         hint = ""
         if isinstance(value, list) and value and all(is_number(x) for x in value):
-            hint = f" (for one row write [{value!r}]; for one column [[x], [y], ...])"
+            hint = f" (for one row write [{toml_text(value)}]; for one column [[x], [y], ...])"
         p.add(name, value, "expected a non-empty list of rows, each a list of numbers" + hint)
         return None
     width = len(value[0])
@@ -177,3 +182,114 @@ def rows(k: int) -> str:
 def cols(k: int) -> str:
     """``1 column``, ``2 columns``."""
     return f"{k} column" + ("" if k == 1 else "s")
+
+
+# ---- values as the user wrote them ------------------------------------------------------------
+
+#: Problem values are shown up to this many characters (then "...").
+SHOWN_CHARS = 120
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_ESCAPES = {"\\": "\\\\", '"': '\\"', "\b": "\\b", "\t": "\\t", "\n": "\\n",
+            "\f": "\\f", "\r": "\\r"}
+
+
+def _toml_string(s: str) -> str:
+    out = []
+    for ch in s:
+        if ch in _ESCAPES:
+            out.append(_ESCAPES[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+def _toml_float(x: float) -> str:
+    if math.isnan(x):
+        return "nan"
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return float.__repr__(float(x))
+
+
+def _toml(v: object, budget: int) -> str:
+    """The TOML text of ``v``; containers stop once ``budget`` characters are written (the
+    caller cuts the text anyway), so that a huge value costs no more than a small one."""
+    if v is None:  # not a TOML value: nothing was given there
+        return "(nothing)"
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        try:
+            return str(int(v))
+        except ValueError:  # more digits than Python converts
+            return "(an integer of thousands of digits)"
+    if isinstance(v, (float, np.floating)):
+        return _toml_float(float(v))
+    if isinstance(v, (complex, np.complexfloating)):
+        z = complex(v)
+        return f"[{_toml_float(z.real)}, {_toml_float(z.imag)}]"  # as a pole is written
+    if isinstance(v, str):
+        return _toml_string(v[: budget + 1])
+    if isinstance(v, (datetime.datetime, datetime.date, datetime.time)):
+        return v.isoformat()
+    if isinstance(v, np.ndarray):
+        return _toml(v.tolist(), budget)
+    if isinstance(v, dict):
+        items = (f"{k if isinstance(k, str) and _BARE_KEY.fullmatch(k) else _toml_string(str(k))}"
+                 f" = {_toml(x, budget)}" for k, x in v.items())
+        return "{" + _joined(items, budget) + "}"
+    if isinstance(v, (list, tuple)):
+        return "[" + _joined((_toml(x, budget) for x in v), budget) + "]"
+    if hasattr(v, "__fspath__"):
+        return _toml_string(str(v))
+    return str(v)
+
+
+def _joined(parts, budget: int) -> str:
+    out: list[str] = []
+    size = 0
+    for part in parts:
+        out.append(part)
+        size += len(part) + 2
+        if size > budget:
+            out.append("...")
+            break
+    return ", ".join(out)
+
+
+def toml_text(value: object, limit: int | None = SHOWN_CHARS) -> str:
+    """``value`` as it would be written in a TOML file: strings in double quotes, true and
+    false, inline arrays ``[1, 2]`` and tables ``{h = ["t", "0"]}``, nan and inf; cut to
+    ``limit`` characters (ending in "...")."""
+    try:
+        text = _toml(value, limit if limit is not None else 1 << 62)
+    except RecursionError:  # a value nested beyond reason
+        text = "[...]"
+    if limit is not None and len(text) > limit:
+        text = text[: max(0, limit - 3)] + "..."
+    return text
+
+
+def format_problem(field_: str, value: object, expected: str) -> str:
+    """One problem as a line: ``field = value: expected``, the value as written in TOML
+    (`toml_text`); a command-line option's text as typed (``--rule = fast: ...``); and no
+    value at all for something missing (``control.kappa: missing; ...``)."""
+    if value is None:
+        return f"{field_}: {expected}"
+    if field_.startswith("-") and isinstance(value, str):
+        shown = value if len(value) <= SHOWN_CHARS else value[: SHOWN_CHARS - 3] + "..."
+    else:
+        shown = toml_text(value)
+    return f"{field_} = {shown}: {expected}"
+
+
+def format_problems(problems, source: str = "scenario") -> str:
+    """The message of a `ScenarioError`: ``source: N problem(s):`` and one indented
+    `format_problem` line each."""
+    problems = list(problems)
+    lines = [f"{source}: {len(problems)} problem(s):"]
+    lines += [f"  {format_problem(f, v, e)}" for f, v, e in problems]
+    return "\n".join(lines)

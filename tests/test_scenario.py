@@ -442,7 +442,7 @@ def test_rule_and_its_former_name_strategy():
         data["run"][key] = "fast"
         exc = refuse(data)
         assert fields(exc) == [f"run.{key}"]
-        assert "registered triggering rule" in str(exc) and "'st-local'" in str(exc)
+        assert "registered triggering rule" in str(exc) and '"st-local"' in str(exc)
 
 
 def test_rule_and_strategy_both_given_is_one_problem_naming_both():

@@ -6,8 +6,8 @@ import argparse
 import json
 
 EXAMPLES = """examples:
-  python -m orchestrator bench --quick             # about 20 s on 2 idle cores: every figure, small sizes
-  python -m orchestrator bench --repeat 3          # 2-4 minutes: N = 8, 32, 64 (+128 in-process)
+  python -m orchestrator bench --quick             # 14 s on 2 idle cores: every figure, small sizes
+  python -m orchestrator bench --repeat 3          # 2.3 minutes on 2 idle cores: N = 8, 32, 64 (+128 in-process)
   python -m orchestrator bench --sizes 8,32 --json > bench.json
   python -m orchestrator bench --full              # N = 128 over Zenoh too
 
@@ -17,6 +17,7 @@ the floor it sets, the in-process floor of records and wire messages), (f) one S
 Zenoh step by step (traced), (c) agent start-up and memory per agent, (d) ET cost per monitoring
 check, (e) scale: ST against N and against the number of events; then the targets.
 Figures are medians over --repeat runs with their spread [min-max]; progress goes to stderr.
+Times above: measured on a 2-core machine with nothing else running.
 """
 
 
@@ -24,9 +25,9 @@ def _sizes(text: str) -> list[int]:
     try:
         sizes = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated agent counts, e.g. 8,32,64") from None
+        raise argparse.ArgumentTypeError(f"{text}: expected comma-separated agent counts, e.g. 8,32,64") from None
     if not sizes or min(sizes) < 3:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected agent counts >= 3")
+        raise argparse.ArgumentTypeError(f"{text}: expected agent counts >= 3")
     return sizes
 
 
@@ -36,7 +37,7 @@ def _positive(text: str) -> int:
     except ValueError:
         k = 0
     if k < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
+        raise argparse.ArgumentTypeError(f"{text}: expected an integer >= 1")
     return k
 
 
@@ -53,7 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--repeat", type=_positive, default=1, help="repeat each figure K times (default 1)")
     b.add_argument("--quick", action="store_true",
                    help="short horizons, fewer samples, N = 8 and 16: a smoke run of every figure, "
-                        "about 20 s on 2 idle cores")
+                        "14 s on 2 idle cores (longer on a busy machine)")
     b.add_argument("--sizes", type=_sizes, default=None,
                    help="agent counts for start-up and scale (default 8,32,64; --quick: 8,16)")
     b.add_argument("--samples", type=_positive, default=None,

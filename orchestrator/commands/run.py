@@ -11,6 +11,7 @@ EXAMPLES = """examples:
   python -m orchestrator run                         # paper scenario, ST and ET, over Zenoh
   python -m orchestrator run --rule st --transport inprocess --horizon 0.5
   python -m orchestrator run my_scenario.toml --seed 3 --out logs/
+  python -m orchestrator run --overwrite             # run again, replacing logs/paper_*_seed0.mcap
   python -m orchestrator run --monitor-period 5e-5 --rule et
   python -m orchestrator run --rule st-local --transport inprocess   # parameters: [rule] table
   python -m orchestrator run --rule st --launch none --listen tcp/0.0.0.0:7447 --run-id demo1
@@ -32,6 +33,9 @@ def add_parser(sub) -> None:
     r.add_argument("--transport", choices=("zenoh", "inprocess"), default="zenoh",
                    help="agent processes over Zenoh (default) or in-process direct calls")
     r.add_argument("--out", default="logs", help="directory of the MCAP logs (default: logs)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace logs of an earlier run with the same scenario name, rule and "
+                        "seed (default: refuse, exit 2, naming the file)")
     r.add_argument("--monitor-period", type=float, default=None, dest="monitor_period",
                    help="ET monitoring period in s (default 1e-4)")
     r.add_argument("--connect", default=None,
@@ -50,7 +54,14 @@ def add_parser(sub) -> None:
     r.add_argument("--timeout", type=float, default=10.0,
                    help="seconds an agent may take to answer a command (default 10)")
     r.add_argument("--json", action="store_true", help="print the results as JSON")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--no-progress", action="store_true",
+                   help="no progress (default: a bar on a terminal, else a line per 10%% of the "
+                        "virtual time, on stderr)")
+    r.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the run live to Foxglove over WebSocket on 127.0.0.1:PORT (default "
+                        "8765; 0: a free port, printed): in Foxglove, Open connection, Foxglove "
+                        "WebSocket, ws://127.0.0.1:PORT. Give it after the scenario. Needs the extra: "
+                        "pip install 'formation-cosim[live]'")
 
 
 def _rules(arg: str | None, scenario) -> list[str]:
@@ -58,16 +69,42 @@ def _rules(arg: str | None, scenario) -> list[str]:
     return ["et", "st"] if r == "both" else [r]
 
 
+#: The scenario field each option replaces: a problem there is the option's.
+OPTION_FIELDS = {"seed": ("initial.seed", "--seed"), "horizon": ("run.horizon", "--horizon"),
+                 "monitor_period": ("run.monitor_period", "--monitor-period"),
+                 "rule": ("run.rule", "--rule")}
+
+
+def load_with_options(source: str | None, overrides: dict):
+    """`load_scenario` with the options' values; a problem with a value given as an option is
+    reported under the option's name (``--monitor-period = -0.0001: ...``)."""
+    from ..scenario import load_scenario
+
+    try:
+        return load_scenario(source, **overrides)
+    except ScenarioError as exc:
+        named = {OPTION_FIELDS[k][0]: OPTION_FIELDS[k][1] for k in overrides}
+        problems = [(named.get(f, f), v, e) for f, v, e in exc.problems]
+        source_ = "command line" if all(f in named for f, _, _ in exc.problems) else exc.source
+        raise ScenarioError(problems, source_) from None
+
+
 def run(args: argparse.Namespace) -> int:
     from agent.rules import RuleError, get_rule
 
     from .. import report, simulation
     from ..design import design, require_runnable
-    from ..scenario import load_scenario
+    from ..outpaths import output_dir, refuse_existing
 
+    bad = [(opt, v, "expected a number of seconds > 0") for opt, v in
+           (("--timeout", args.timeout), ("--start-timeout", args.start_timeout))
+           if v is not None and not (v > 0 and v < float("inf"))]
+    if bad:
+        raise ScenarioError(bad, "command line")
+    out = output_dir(args.out, "--out", "the MCAP logs")
     overrides = {k: getattr(args, k) for k in ("seed", "horizon", "monitor_period", "rule")
                  if getattr(args, k) is not None}
-    sc = load_scenario(args.scenario, **overrides)
+    sc = load_with_options(args.scenario, overrides)
     rules = _rules(args.rule, sc)
     for r in rules:
         try:
@@ -77,12 +114,17 @@ def run(args: argparse.Namespace) -> int:
     if args.launch == "none" and len(rules) > 1:
         raise ScenarioError([("--rule", "both", "one rule with --launch none (the agents "
                               "you start serve one run)")], "command line")
+    # every log of the run checked before the first rule runs (a scenario file of another
+    # name = "paper" would otherwise replace the paper's logs)
+    refuse_existing([simulation.log_path(out, sc, r) for r in rules], args.overwrite,
+                    elsewhere="--out DIR for another directory")
     start_timeout = args.start_timeout or (600.0 if args.launch == "none" else 60.0)
     dz = design(sc)
     require_runnable(dz)
     zopts = simulation.ZenohOptions(connect=args.connect, listen=args.listen, launcher=args.launch,
                                     timeout=args.timeout, start_timeout=start_timeout)
-    opts = simulation.RunOptions(out_dir=args.out, progress=False if args.no_progress else None)
+    opts = simulation.RunOptions(out_dir=args.out, progress=False if args.no_progress else None,
+                                 live=args.live)
     results = []
     for r in rules:
         swarm = simulation.make_swarm(args.transport, sc.n_agents, args.run_id, zopts)

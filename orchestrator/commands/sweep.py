@@ -10,8 +10,10 @@ EXAMPLES = """examples:
   python -m orchestrator sweep --rules st,st-local --seeds 0 --horizon 0.5 -o sweep.png
   python -m orchestrator sweep --rules st,st-local --param kappa=2,3 --param mu_e=0.3,0.45 --json
   python -m orchestrator sweep --rules st-local --param rule.scan_step=1e-6,2e-6,4e-6 --horizon 0.1
+  python -m orchestrator sweep --rules st,et --seeds 0-4 --overwrite   # replace the logs of last time
 
-Each combination (parameter values x seed x rule) is one run with its own MCAP log in --out.
+Each combination (parameter values x seed x rule) is one run with its own MCAP log in --out;
+logs (and a figure) that exist already are refused unless --overwrite is given.
 viol(13) counts the recording-grid samples of /agent_<i>/state with e_norm > mu_e p_norm.
 A rule defined outside `agent`: name its module in $FORMATION_COSIM_RULES (see the README).
 """
@@ -25,7 +27,7 @@ def _jobs(text: str) -> int:
     except ValueError:
         n = -1
     if n < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 0 (0: one per CPU)")
+        raise argparse.ArgumentTypeError(f"{text}: expected an integer >= 0 (0: one per CPU)")
     return n or (os.cpu_count() or 1)
 
 
@@ -55,11 +57,17 @@ def add_parser(sub) -> None:
     s.add_argument("--jobs", "-j", type=_jobs, default=1, metavar="N",
                    help="in-process runs at once, in forked worker processes (default 1; 0: one per "
                         "CPU); the table and the logs are the same for any N")
-    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace logs (and the -o figure) of an earlier sweep (default: refuse, "
+                        "exit 2, naming the file, before any run starts)")
+    s.add_argument("--no-progress", action="store_true",
+                   help="no progress (default: a bar on a terminal, else a line per 10%% of the runs)")
 
 
 def run(args: argparse.Namespace) -> int:
     from .. import sweep
+    from ..errors import ScenarioError
+    from ..outpaths import output_dir, output_file
 
     rules = [r.strip() for r in args.rules.split(",") if r.strip()]
     seeds = sweep.parse_seeds(args.seeds)
@@ -67,9 +75,19 @@ def run(args: argparse.Namespace) -> int:
     for p in args.param:
         name, values = sweep.parse_param(p)
         params[name] = values
-    sw = sweep.run_sweep(args.scenario, rules, seeds, params, horizon=args.horizon,
-                         transport=args.transport, out_dir=args.out,
-                         progress=False if args.no_progress else None, jobs=args.jobs)
+    output_dir(args.out, "--out", "the MCAP logs")
+    if args.figure:  # checked now, not after the runs
+        output_file(args.figure, "-o", "the figure", overwrite=args.overwrite, example="sweep.png")
+    try:
+        sw = sweep.run_sweep(args.scenario, rules, seeds, params, horizon=args.horizon,
+                             transport=args.transport, out_dir=args.out,
+                             progress=False if args.no_progress else None, jobs=args.jobs,
+                             overwrite=args.overwrite)
+    except ScenarioError as exc:  # a bad --horizon is the option's problem
+        if args.horizon is not None and any(f == "run.horizon" for f, _, _ in exc.problems):
+            raise ScenarioError([("--horizon" if f == "run.horizon" else f, v, e)
+                                 for f, v, e in exc.problems], exc.source) from None
+        raise
     if args.json:
         print(sweep.to_json_text(sw))
     else:
