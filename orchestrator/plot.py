@@ -23,9 +23,10 @@ from typing import Sequence
 
 import numpy as np
 
-from agent.records import NS, parse_topic
+from agent.records import NS
 
-from .logread import Log, n_agents, open_log, run_rule
+from .logread import Log
+from .runlog import RunLog, load_run
 
 DPI = 100
 FIGURES: dict[str, tuple[float, float]] = {
@@ -47,7 +48,7 @@ UNIT = "(units of x)"
 
 @dataclass
 class RunData:
-    """What the figures need from one log, as arrays."""
+    """What the figures need from one log, as arrays (views of its `RunLog`, ``log``)."""
 
     label: str
     path: Path
@@ -64,62 +65,30 @@ class RunData:
     events: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # t (s), condition
     sent: dict[int, np.ndarray] = field(default_factory=dict)                        # t (s) of each message
     settling: dict = field(default_factory=dict)
+    log: RunLog | None = None
 
 
-def load(path: str | Path | Log, label: str | None = None) -> RunData:
-    """Read a log's telemetry, events and message instants (one pass over the file)."""
-    import json
-
+def load(path: str | Path | Log | RunLog, label: str | None = None) -> RunData:
+    """A log's telemetry, events and message instants for the figures (`load_run`)."""
     from .errors import LogError
-    from .metrics import settling_report
 
-    log = open_log(path)
-    meta = log.metadata()
-    run = meta.get("run") or {}
-    n = n_agents(log)
+    r = path if isinstance(path, RunLog) else load_run(path)
+    n = r.n_agents
     if n == 0:
-        raise LogError(f"{log.path}: no agents in the log")
-    states: dict[int, list[dict]] = {i: [] for i in range(1, n + 1)}
-    ev_t: dict[int, list[int]] = {i: [] for i in range(1, n + 1)}
-    ev_c: dict[int, list[str]] = {i: [] for i in range(1, n + 1)}
-    sent: dict[int, list[int]] = {i: [] for i in range(1, n + 1)}
-    tD: list[float] = []
-    D: list[float] = []
-    for name, t_ns, data in log.raw_records():
-        agent, chan = parse_topic(name)
-        if chan == "message":  # the sender is the channel's agent; no need to decode
-            sent[agent].append(t_ns)
-            continue
-        rec = json.loads(data)
-        if chan == "state":
-            states[rec["agent"]].append(rec)
-        elif chan == "event":
-            ev_t[rec["agent"]].append(rec["t_ns"])
-            ev_c[rec["agent"]].append(rec["condition"])
-        elif chan == "formation":
-            tD.append(rec["t"])
-            D.append(rec["D"])
-    T = min(len(s) for s in states.values())
-    if T == 0 or not D:
-        raise LogError(f"{log.path}: no telemetry (/agent_<i>/state, /formation) to plot")
-    T = min(T, len(D))
-    t = np.array([s["t"] for s in states[1][:T]])
-
-    def stack(key: str) -> np.ndarray:
-        return np.array([[s[key] for s in states[i][:T]] for i in range(1, n + 1)], dtype=float)
-
-    sc = meta.get("scenario") or {}
-    horizon = float((sc.get("run") or {}).get("horizon") or t[-1])
-    rule = run_rule(run)
-    Darr = np.array(D[:T])
+        raise LogError(f"{r.path}: no agents in the log")
+    if r.t.size == 0:
+        raise LogError(f"{r.path}: no telemetry (/agent_<i>/state, /formation) to plot")
+    ev, msg = r.events, r.messages
+    ev_t = ev["t_ns"] / NS
+    sent_t = msg["t_ns"] / NS
     return RunData(
-        label=label or str(rule or log.path.stem), path=log.path, rule=rule,
-        horizon=horizon, n=n, conditions=list(run.get("conditions") or []), t=t,
-        x=stack("x"), x_hat=stack("x_hat"), z=stack("z"), e_norm=stack("e_norm"), D=Darr,
-        events={i: (np.array(ev_t[i], dtype=np.int64) / NS, np.array(ev_c[i], dtype=object))
-                for i in ev_t},
-        sent={i: np.array(sent[i], dtype=np.int64) / NS for i in sent},
-        settling=settling_report(t[:T], Darr),
+        label=label or str(r.rule or r.path.stem), path=r.path, rule=r.rule,
+        horizon=float(r.horizon or r.t[-1]), n=n, conditions=list(r.conditions), t=r.t,
+        x=r.x, x_hat=r.x_hat, z=r.z, e_norm=r.e_norm, D=r.D,
+        events={i: (ev_t[sel], ev["condition"][sel].astype(object))
+                for i in range(1, n + 1) for sel in [ev["agent"] == i]},
+        sent={i: sent_t[msg["sender"] == i] for i in range(1, n + 1)},
+        settling=r.settling, log=r,
     )
 
 
@@ -234,19 +203,20 @@ def formation_spread(runs: Sequence[RunData]):
     ax = fig.subplots()
     for k, r in enumerate(runs):
         colour = f"C{k}"
-        ax.semilogy(r.t, np.maximum(r.D, 1e-300), color=colour, lw=1.2, label=f"{r.label}: D(t)")
+        ax.semilogy(r.t, np.maximum(r.D, 1e-300), color=colour, ls=LINESTYLES[k], lw=1.2,
+                    label=f"{r.label}: D(t)")
         D0 = r.settling.get("D0")
         if D0:
             ax.axhline(0.05 * D0, color=colour, ls=":", lw=0.8, label=f"{r.label}: 5% of D(0)")
         ts = r.settling.get("settling_5pct_D0")
         if ts is not None:
-            ax.axvline(ts, color=colour, ls="--", lw=0.8, label=f"{r.label}: settled at {ts:.3f} s")
+            ax.axvline(ts, color=colour, ls="-.", lw=0.8, label=f"{r.label}: settled at {ts:.3f} s")
     ax.set_xlabel("t (s)")
     ax.set_ylabel(f"D(t) = max_ij ||z_i - z_j|| {UNIT}")
     ax.set_xlim(0, max(r.horizon for r in runs))
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    ax.set_title("formation spread; " + _title(runs, styles=False))
+    ax.set_title("formation spread; " + _title(runs))
     return fig
 
 
@@ -276,10 +246,13 @@ def triggers(runs: Sequence[RunData]):
         ax.grid(alpha=0.3, axis="x")
         ax.set_xlim(0, max(q.horizon for q in runs))
     axes[-1].set_xlabel("t (s)")
-    handles = [Line2D([], [], color=col, marker="|", ls="", markersize=10,
+    declared = ["init"] + [c for r in runs for c in r.conditions]
+    order = sorted(seen, key=lambda c: declared.index(c) if c in declared else len(declared))
+    handles = [Line2D([], [], color=seen[c], marker="|", ls="", markersize=10,
                       label="initial sample" if c == "init" else f"condition ({c})")
-               for c, col in seen.items()]
-    axes[0].legend(handles=handles, fontsize=8, loc="upper right", framealpha=0.9)
+               for c in order]
+    # outside the axes, on the right: inside, it hides the top rows at the end of the run
+    fig.legend(handles=handles, fontsize=8, loc="outside right upper")
     return fig
 
 

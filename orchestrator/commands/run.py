@@ -14,6 +14,8 @@ EXAMPLES = """examples:
   python -m orchestrator run --overwrite             # run again, replacing logs/paper_*_seed0.mcap
   python -m orchestrator run --monitor-period 5e-5 --rule et
   python -m orchestrator run --rule st-local --transport inprocess   # parameters: [rule] table
+  python -m orchestrator run --rule st --transport inprocess --delay 1e-3 --loss 0.05
+  python -m orchestrator run --rule et --transport inprocess --bandwidth 31250   # a 250 kbit/s radio
   python -m orchestrator run --rule st --launch none --listen tcp/0.0.0.0:7447 --run-id demo1
       # then on each host: python -m agent --connect tcp/<this host>:7447 --run demo1 --id I
 """
@@ -38,6 +40,14 @@ def add_parser(sub) -> None:
                         "seed (default: refuse, exit 2, naming the file)")
     r.add_argument("--monitor-period", type=float, default=None, dest="monitor_period",
                    help="ET monitoring period in s (default 1e-4)")
+    net = r.add_argument_group("network between the agents (the scenario's [network] table, "
+                               "docs/network.md; these replace its keys)")
+    net.add_argument("--delay", type=float, default=None,
+                     help="constant delay of every message, s (e.g. 1e-3)")
+    net.add_argument("--loss", type=float, default=None,
+                     help="probability that a message is lost (e.g. 0.05)")
+    net.add_argument("--bandwidth", type=float, default=None,
+                     help="bytes/s of every link, one message at a time (e.g. 31250: 250 kbit/s)")
     r.add_argument("--connect", default=None,
                    help="Zenoh router endpoint to use instead of the embedded one, e.g. tcp/127.0.0.1:7447")
     r.add_argument("--listen", default=None,
@@ -89,6 +99,24 @@ def load_with_options(source: str | None, overrides: dict):
         raise ScenarioError(problems, source_) from None
 
 
+NETWORK_OPTIONS = ("delay", "loss", "bandwidth")
+
+
+def with_network_options(sc, args: argparse.Namespace):
+    """The scenario with ``--delay``, ``--loss``, ``--bandwidth`` set in its [network] table; a
+    bad value is reported under its option's name."""
+    given = {k: getattr(args, k) for k in NETWORK_OPTIONS if getattr(args, k, None) is not None}
+    if not given:
+        return sc
+    table = {**(sc.network.to_dict() if sc.network is not None else {}), **given}
+    try:
+        return sc.with_network(table)
+    except ScenarioError as exc:
+        named = {f"network.{k}": f"--{k}" for k in given}
+        problems = [(named.get(f, f), v, e) for f, v, e in exc.problems]
+        raise ScenarioError(problems, "command line") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from agent.rules import RuleError, get_rule
 
@@ -104,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     out = output_dir(args.out, "--out", "the MCAP logs")
     overrides = {k: getattr(args, k) for k in ("seed", "horizon", "monitor_period", "rule")
                  if getattr(args, k) is not None}
-    sc = load_with_options(args.scenario, overrides)
+    sc = with_network_options(load_with_options(args.scenario, overrides), args)
     rules = _rules(args.rule, sc)
     for r in rules:
         try:
@@ -133,6 +161,11 @@ def run(args: argparse.Namespace) -> int:
         if not args.json:
             print(report.run_summary(res), flush=True)
             print(flush=True)
+        if res.diverged is not None:
+            import sys
+
+            print(f"run {r}: the formation diverged at t = {res.diverged['t']:.6g} s; the run "
+                  f"stopped there (log {res.path})", file=sys.stderr)
     by = {r.rule: r for r in results}
     if args.json:
         print(json.dumps({r.rule: {**r.tallies, "log": str(r.path), "wall_time_s": r.wall_time_s,
@@ -142,4 +175,4 @@ def run(args: argparse.Namespace) -> int:
 
         print(report.compare_table(compare_tallies(by["et"].tallies, by["st"].tallies,
                                                    logs=(str(by["et"].path), str(by["st"].path)))))
-    return 0
+    return 1 if any(r.diverged is not None for r in results) else 0
