@@ -35,6 +35,12 @@ SWEEPABLE: dict[str, tuple[str, str]] = {
     "mu_E": ("thresholds", "mu_E"),
     "monitor_period": ("run", "monitor_period"),
     "record_period": ("run", "record_period"),
+    # the network between the agents (docs/network.md): constant values of its table's keys
+    "network.delay": ("network", "delay"),
+    "network.loss": ("network", "loss"),
+    "network.bandwidth": ("network", "bandwidth"),
+    "network.reply_timeout": ("network", "reply_timeout"),
+    "network.retries": ("network", "retries"),
 }
 
 
@@ -109,6 +115,10 @@ def scenario_with(scenario: Any, params: dict[str, Any], rule: str | None = None
     data = scenario.to_dict()
     for name, value in params.items():
         section, key = ("rule", name[len("rule."):]) if name.startswith("rule.") else SWEEPABLE[name]
+        if section == "network" and key == "bandwidth" and value == 0:
+            data.setdefault("network", {})  # bandwidth 0 in a sweep: no sending time
+            data["network"].pop("bandwidth", None)
+            continue
         data[section] = {**data.get(section, {}), key: value}
     if rule is not None:
         data["run"] = {**data.get("run", {}), "rule": rule}
@@ -117,7 +127,10 @@ def scenario_with(scenario: Any, params: dict[str, Any], rule: str | None = None
         data.pop("rule", None)
         if kept:
             data["rule"] = kept
-    return scenario_from_dict(data, source=f"{scenario.source} with {params}")
+    from .validate import toml_text
+
+    shown = ", ".join(f"{k} = {toml_text(v)}" for k, v in params.items())
+    return scenario_from_dict(data, source=f"{scenario.source} with {shown}" if shown else scenario.source)
 
 
 def violations_13(path: str | Path, mu_e: float, n_agents: int) -> tuple[int, int]:
@@ -153,6 +166,10 @@ class SweepRow:
     samples: int
     wall_time_s: float
     log: str
+    diverged_at: float | None = None    # s: the formation diverged there and the run stopped
+    delivered: int | None = None        # under a network: messages delivered, lost
+    lost: int | None = None
+    age_mean_s: float | None = None     # under a network: mean age of the values used
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -191,6 +208,7 @@ class Sweep:
                     "violations_13": sum(r.violations_13 for r in rs),
                     "settling_5pct_D0": settle,
                     "D_final_max": max((r.D_final for r in rs if r.D_final is not None), default=None),
+                    "diverged": sum(r.diverged_at is not None for r in rs),
                     "wall_time_s": sum(r.wall_time_s for r in rs),
                 }
             ref = "st" if "st" in groups else (next(iter(groups)) if groups else None)
@@ -327,13 +345,17 @@ def _run_task(task: _Task) -> SweepRow:
         for c, k in a["triggers"]["by_condition"].items():
             by_cond[c] = by_cond.get(c, 0) + int(k)
     st = res.settling
+    tot = res.tallies["totals"]
+    div = res.diverged
     return SweepRow(
         rule=task.rule, seed=task.seed, params=dict(task.params), messages=res.total_messages,
         events=res.total_triggers, by_condition=by_cond,
         settling_5pct_D0=st.get("settling_5pct_D0"), settling_2pct_D0=st.get("settling_2pct_D0"),
         settling_5pct_peak=st.get("settling_5pct_peak"),
-        D0=st.get("D0"), D_final=st.get("D_final"), violations_13=bad, samples=samples,
-        wall_time_s=wall, log=str(task.path))
+        D0=st.get("D0"), D_final=None if div else st.get("D_final"), violations_13=bad,
+        samples=samples, wall_time_s=wall, log=str(task.path),
+        diverged_at=div["t"] if div else None, delivered=tot.get("delivered"),
+        lost=tot.get("lost"), age_mean_s=(tot.get("age_of_information") or {}).get("mean_s"))
 
 
 #: The tasks of the parallel sweep being run: set before the workers fork, read by them by index.
@@ -420,15 +442,19 @@ def _s(v: float | None) -> str:
 def format_table(sw: Sweep) -> str:
     """One line per run, then the sums per rule (and parameters) with the saving against st."""
     pnames = list(sw.params)
-    head = (["rule", "seed"] + pnames + ["messages", "events", "by condition", "settle5%D0",
-                                          "settle2%D0", "D_final", "viol(13)", "wall s"])
+    net = any(r.lost is not None for r in sw.rows)
+    head = (["rule", "seed"] + pnames + ["messages"] + (["lost", "age ms"] if net else [])
+            + ["events", "by condition", "settle5%D0", "settle2%D0", "D_final", "viol(13)", "wall s"])
     body = []
     for r in sw.rows:
         conds = " ".join(f"{c}:{k}" for c, k in r.by_condition.items())
-        body.append([r.rule, str(r.seed)] + [f"{r.params[p]:g}" for p in pnames] + [
-            str(r.messages), str(r.events), conds, _s(r.settling_5pct_D0), _s(r.settling_2pct_D0),
-            f"{r.D_final:.4g}" if r.D_final is not None else "-", f"{r.violations_13}/{r.samples}",
-            f"{r.wall_time_s:.1f}"])
+        final = (f"diverged@{r.diverged_at:.3g}s" if r.diverged_at is not None
+                 else f"{r.D_final:.4g}" if r.D_final is not None else "-")
+        extra = ([str(r.lost) if r.lost is not None else "-",
+                  f"{1e3 * r.age_mean_s:.3g}" if r.age_mean_s is not None else "-"] if net else [])
+        body.append([r.rule, str(r.seed)] + [f"{r.params[p]:g}" for p in pnames] + [str(r.messages)]
+                    + extra + [str(r.events), conds, _s(r.settling_5pct_D0), _s(r.settling_2pct_D0),
+                               final, f"{r.violations_13}/{r.samples}", f"{r.wall_time_s:.1f}"])
     lines = [f"sweep of {sw.scenario}, horizon {sw.horizon:g} s, {sw.transport}, seeds "
              f"{','.join(map(str, sw.seeds))}"]
     lines += _columns(head, body)
@@ -436,12 +462,13 @@ def format_table(sw: Sweep) -> str:
     if summ:
         lines.append("")
         lines.append(f"sums over seeds {','.join(map(str, sw.seeds))}")
-        h2 = ["rule"] + pnames + ["messages", "events", "viol(13)", "saving", "vs"]
+        h2 = ["rule"] + pnames + ["messages", "events", "viol(13)", "diverged", "saving", "vs"]
         b2 = []
         for g in summ:
             sv = g["message_saving_vs_reference"]
             b2.append([g["rule"]] + [f"{g['params'][p]:g}" for p in pnames] + [
                 str(g["messages"]), str(g["events"]), str(g["violations_13"]),
+                f"{g['diverged']}/{g['runs']}",
                 "-" if sv is None or g["rule"] == g["reference"] else f"{100 * sv:+.1f}%",
                 g["reference"] or "-"])
         lines += _columns(h2, b2)
@@ -468,6 +495,78 @@ def to_json_text(sw: Sweep) -> str:
 
 
 def figure(sw: Sweep, path: str | Path) -> Path:
+    """With swept parameters, `figure_vs_params`; without, messages against final formation
+    error D(T), one marker series per rule."""
+    if sw.params:
+        return figure_vs_params(sw, path)
+    return figure_scatter(sw, path)
+
+
+def figure_vs_params(sw: Sweep, path: str | Path) -> Path:
+    """Final formation error, settling time (5 % of D(0)) and messages (rows) against each swept
+    parameter (columns), one line per rule (and value of the other parameters): the median over
+    the seeds, the seeds' range as a band; a diverged run is an x at the top of the D panel."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    import numpy as np
+
+    names = list(sw.params)
+    fig = Figure(figsize=(4.2 * len(names) + 1.5, 8.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(3, len(names), squeeze=False, sharex="col")
+    metrics = (("D_final", "final D(T)"), ("settling_5pct_D0", "settling, 5% of D(0) (s)"),
+               ("messages", "messages (total)"))
+    for c, name in enumerate(names):
+        others = [n for n in names if n != name]
+        keys = sorted({(r.rule, tuple(r.params[o] for o in others)) for r in sw.rows},
+                      key=lambda k: (sw.rules.index(k[0]) if k[0] in sw.rules else 99, k[1]))
+        for rule, ov in keys:
+            label = rule + "".join(f", {o}={v:g}" for o, v in zip(others, ov))
+            rs = [r for r in sw.rows if r.rule == rule and tuple(r.params[o] for o in others) == ov]
+            xs = sorted({r.params[name] for r in rs})
+            for row, (attr, ylabel) in enumerate(metrics):
+                ax = axes[row][c]
+                med, lo, hi = [], [], []
+                for x in xs:
+                    vals = [getattr(r, attr) for r in rs if r.params[name] == x]
+                    vals = [v for v in vals if v is not None]
+                    med.append(float(np.median(vals)) if vals else np.nan)
+                    lo.append(min(vals) if vals else np.nan)
+                    hi.append(max(vals) if vals else np.nan)
+                line, = ax.plot(xs, med, marker="o", label=label)
+                ax.fill_between(xs, lo, hi, alpha=0.15, color=line.get_color())
+                if attr == "D_final":
+                    div = [r.params[name] for r in rs if r.diverged_at is not None]
+                    if div:
+                        ax.plot(div, [1.0] * len(div), "x", color=line.get_color(), ms=9,
+                                transform=ax.get_xaxis_transform(), clip_on=False)
+                ax.set_ylabel(ylabel, fontsize=8)
+                ax.grid(True, alpha=0.3)
+        for row in range(3):
+            ax = axes[row][c]
+            vals = sw.params[name]
+            pos = [v for v in vals if v > 0]
+            if pos and max(pos) > 20 * min(pos):   # 0 among them: linear near 0, log beyond
+                ax.set_xscale("log") if len(pos) == len(vals) else ax.set_xscale(
+                    "symlog", linthresh=min(pos), linscale=0.5)
+            if row == 1 and not any(r.settling_5pct_D0 is not None for r in sw.rows):
+                ax.text(0.5, 0.5, "no run settled within the horizon", ha="center",
+                        va="center", transform=ax.transAxes, fontsize=9, color="0.4")
+            if row != 1 and any(getattr(r, metrics[row][0]) for r in sw.rows):
+                ys = [getattr(r, metrics[row][0]) for r in sw.rows if getattr(r, metrics[row][0])]
+                if ys and min(ys) > 0 and max(ys) > 20 * min(ys):
+                    ax.set_yscale("log")
+        axes[2][c].set_xlabel(name)
+        axes[0][c].legend(fontsize=7)
+    fig.suptitle(f"{sw.scenario}, T = {sw.horizon:g} s, seeds {','.join(map(str, sw.seeds))}: "
+                 f"median over seeds, band: their range; x: diverged", fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def figure_scatter(sw: Sweep, path: str | Path) -> Path:
     """Messages against final formation error D(T), one marker series per rule (and parameters)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure

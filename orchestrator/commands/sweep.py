@@ -11,6 +11,8 @@ EXAMPLES = """examples:
   python -m orchestrator sweep --rules st,st-local --param kappa=2,3 --param mu_e=0.3,0.45 --json
   python -m orchestrator sweep --rules st-local --param rule.scan_step=1e-6,2e-6,4e-6 --horizon 0.1
   python -m orchestrator sweep --rules st,et --seeds 0-4 --overwrite   # replace the logs of last time
+  python -m orchestrator sweep --rules st,st-local,et --param network.delay=0,1e-4,1e-3,5e-3 \
+      --param network.loss=0,0.05,0.2 --seeds 0-4 --jobs 0 -o network.png
 
 Each combination (parameter values x seed x rule) is one run with its own MCAP log in --out;
 logs (and a figure) that exist already are refused unless --overwrite is given.
@@ -45,14 +47,18 @@ def add_parser(sub) -> None:
     s.add_argument("--seeds", default="0", help="seeds, e.g. 0-4 or 0,3,7 (default: 0)")
     s.add_argument("--param", action="append", default=[], metavar="NAME=V1,V2",
                    help="sweep a scenario parameter (kappa, alpha, beta, gamma, mu_e, mu_E, "
-                        "monitor_period, record_period) or a rule parameter (rule.NAME, e.g. "
-                        "rule.scan_step of st-local); repeat for a grid")
+                        "monitor_period, record_period), the network (network.delay, "
+                        "network.loss, network.bandwidth (0: none), network.reply_timeout, "
+                        "network.retries) or a rule parameter (rule.NAME, e.g. rule.scan_step "
+                        "of st-local); repeat for a grid")
     s.add_argument("--horizon", type=float, default=None, help="virtual seconds per run")
     s.add_argument("--transport", choices=("inprocess", "zenoh"), default="inprocess",
                    help="in-process direct calls (default) or agent processes over Zenoh")
     s.add_argument("--out", default="logs/sweep", help="directory of the MCAP logs (default: logs/sweep)")
     s.add_argument("-o", "--figure", default=None, metavar="FIG.png",
-                   help="write a figure of messages against final formation error per rule")
+                   help="write a figure: with --param, final D, settling time and messages "
+                        "against each swept value, one line per rule; else messages against "
+                        "final formation error per rule")
     s.add_argument("--json", action="store_true", help="print the runs and sums as one JSON object")
     s.add_argument("--jobs", "-j", type=_jobs, default=1, metavar="N",
                    help="in-process runs at once, in forked worker processes (default 1; 0: one per "
