@@ -26,6 +26,9 @@ PANDAS_HINT = "pip install 'formation-cosim[pandas]'"
 #: Columns of `RunLog.events` (condition: a unicode field as wide as the longest condition).
 EVENT_FIELDS = ("t_ns", "agent", "condition", "p_norm", "e_norm", "eps_norm", "next_ns",
                 "t_sample_ns")
+#: Columns of `RunLog.ages`: one row per neighbour value an event used, under a network.
+AGE_FIELDS = ("t_ns", "agent", "neighbour", "age_ns")
+AGE_DTYPE = np.dtype([("t_ns", "i8"), ("agent", "i4"), ("neighbour", "i4"), ("age_ns", "i8")])
 #: Columns of `RunLog.messages` (kind, fate: unicode fields as wide as the longest value).
 MESSAGE_FIELDS = ("t_ns", "sender", "receiver", "kind", "bytes", "arrival_ns", "fate", "resent")
 
@@ -83,6 +86,8 @@ class RunLog:
     events: np.ndarray
     messages: np.ndarray
     errors: tuple[ErrorRecord, ...] = field(default=())
+    #: under a network: the age of each neighbour value each event used (-1: never heard)
+    ages: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=AGE_DTYPE))
 
     def __repr__(self) -> str:
         return (f"RunLog({str(self.path)!r}, rule={self.rule!r}, agents={self.n_agents}, "
@@ -157,6 +162,12 @@ def _events(recs: list[dict]) -> np.ndarray:
     out["next_ns"] = np.where(np.isnan(nxt), -1, np.rint(np.nan_to_num(nxt, nan=0.0) * NS))
     out["t_sample_ns"] = [r.get("t_sample_ns", -1) for r in recs]
     return out
+
+
+def _ages(recs: list[dict]) -> np.ndarray:
+    rows = [(r["t_ns"], r["agent"], j, a) for r in recs if "ages_ns" in r
+            for j, a in zip(r.get("neighbours") or (), r["ages_ns"])]
+    return np.array(rows, dtype=AGE_DTYPE) if rows else np.empty(0, dtype=AGE_DTYPE)
 
 
 def _messages(recs: list[dict]) -> np.ndarray:
@@ -239,6 +250,7 @@ def _load(log: Log) -> RunLog:
 
     try:
         events = _events(evts)
+        ages = _ages(evts)
         messages = _messages(msgs)
         errors = tuple(ErrorRecord.from_json(r) for r in errs)
         st = {i: states.get(i, []) for i in range(1, N + 1)}
@@ -264,7 +276,7 @@ def _load(log: Log) -> RunLog:
         raise LogError(f"{log.path}: records that are not of this tool: "
                        f"{type(exc).__name__}: {exc}") from None
     t = t_ns / NS
-    _readonly(t_ns, t, D, events, messages, *arrays.values())
+    _readonly(t_ns, t, D, events, messages, ages, *arrays.values())
     reached = info.get("virtual_time_reached_s")
     if reached is None and last_ns is not None:
         reached = last_ns / NS
@@ -277,7 +289,7 @@ def _load(log: Log) -> RunLog:
         completed=None if "completed" not in info else bool(info["completed"]),
         virtual_time_reached_s=None if reached is None else float(reached),
         horizon=None if horizon is None else float(horizon),
-        t_ns=t_ns, t=t, D=D, events=events, messages=messages, errors=errors, **arrays)
+        t_ns=t_ns, t=t, D=D, events=events, messages=messages, errors=errors, ages=ages, **arrays)
 
 
 def _state_dim(sc: dict, st: dict[int, list[dict]]) -> int:

@@ -393,7 +393,8 @@ def test_plot_command_writes_the_figures(runs, capsys, tmp_path):
     assert rc == 0
     written = [Path(p) for p in out.split()]
     assert sorted(written) == sorted(tmp_path.joinpath("st").iterdir())
-    assert sorted(p.stem for p in written) == sorted(plot.FIGURES)
+    # every figure but those of a run under a network (this one has none)
+    assert sorted(p.stem for p in written) == sorted(set(plot.FIGURES) - set(plot.NETWORK_ONLY))
     for p in written:
         assert _png_size(p) == plot.PIXELS[p.stem]
     rc, out, _ = _main(capsys, "plot", runs["et"].path, runs["st"].path, "-o", tmp_path / "both",

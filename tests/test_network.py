@@ -280,3 +280,25 @@ def test_a_diverging_run_stops_cleanly_and_says_so(triangle, tmp_path) -> None:
     log = Log(res.path)
     info = log.metadata()["run_info"]
     assert info["completed"] is False and info["diverged"]["t"] == res.diverged["t"]
+
+
+def test_network_figure_and_replay_check_under_a_network(triangle, tmp_path, capsys) -> None:
+    import struct
+
+    from orchestrator import load_run
+    from orchestrator.cli import main
+    from orchestrator.plot import PIXELS
+
+    sc, ds = triangle
+    net = {"delay": {"dist": "exponential", "mean": 3e-4}, "loss": 0.2, "reply_timeout": 1e-3}
+    res = _run(sc.with_network(net), ds, "st", tmp_path / "n.mcap")
+    r = load_run(res.path)
+    evs, msgs = _records(res.path)
+    assert len(r.ages) == sum(len(e.ages_ns) for e in evs)
+    assert (r.messages["fate"] != "delivered").sum() == res.tallies["totals"]["lost"] > 0
+    assert main(["plot", str(res.path), "-o", str(tmp_path / "fig"), "--only", "network"]) == 0
+    head = (tmp_path / "fig" / "network.png").read_bytes()[16:24]
+    assert struct.unpack(">II", head) == PIXELS["network"]
+    capsys.readouterr()
+    assert main(["replay", "--check", str(res.path)]) == 0
+    assert "reproduces all" in capsys.readouterr().out
