@@ -86,7 +86,11 @@ def _scenario_differences(ma: dict, mb: dict) -> list[str]:
 
 
 def compare(path_a: str | Path, path_b: str | Path) -> dict[str, Any]:
-    """Compare two logs (the first is the baseline); reads their tallies and scenarios."""
+    """Compare two logs (the first is the baseline); reads their tallies and scenarios.
+
+    Each run's entry says ``completed``, ``virtual_time_reached_s`` and ``incomplete`` (the
+    label ``incomplete: stopped at X s of Y s (...)`` or None); a run that did not complete is
+    also named in ``notes``. A damaged log raises `LogError` (the comparison needs its records)."""
     from .logread import open_log, tallies
 
     la, lb = open_log(path_a), open_log(path_b)
@@ -97,6 +101,12 @@ def compare(path_a: str | Path, path_b: str | Path) -> dict[str, Any]:
         if labels[0] == labels[1]:
             labels = (str(path_a), str(path_b))
     out = compare_tallies(ta, tb, labels, (str(path_a), str(path_b)))
+    for run, t in zip(out["runs"], (ta, tb)):
+        run.update(completed=t.get("completed", True),
+                   virtual_time_reached_s=t.get("virtual_time_reached_s"),
+                   incomplete=t.get("incomplete"))
+        if run["incomplete"]:
+            out["notes"].append(f"{run['label']}: {run['incomplete']}")
     diff = _scenario_differences(la.metadata(), lb.metadata())
     if diff:
         out["notes"].append("the two runs are of different scenarios (they differ in "

@@ -5,7 +5,10 @@
 - `publish`: the recorded records put on the run's Zenoh keys (`agent.keys.replay`), through an
   embedded router or a router to connect to, at a multiple of virtual time or as fast as possible.
 - `check`: re-run the scenario stored in the log (in-process) and compare every event and
-  message with the recorded ones; the first difference is named.
+  message with the recorded ones; the first difference is named. The re-run's progress: a tqdm
+  bar on stderr when that is a terminal, else a line at every 10 % (`orchestrator.progress`).
+
+Every record comes through `orchestrator.logread`, checked (a damaged log raises `LogError`).
 """
 
 from __future__ import annotations
@@ -77,8 +80,6 @@ def selected(log: Log, *, t_from: float | None = None, t_to: float | None = None
 
     ``raw=True`` gives the JSON bytes as recorded instead of the decoded record.
     """
-    import json
-
     from .logread import n_agents
 
     ag = set(agents) if agents else None
@@ -86,8 +87,7 @@ def selected(log: Log, *, t_from: float | None = None, t_to: float | None = None
     if not topics:
         return
     lo, hi = to_ns(t_from), to_ns(t_to)
-    for topic, t_ns, data in log.raw_records(topics, lo, hi):
-        rec = json.loads(data)
+    for topic, t_ns, data, rec in log.checked_records(topics, lo, hi):  # decoded and checked
         if _kind_of(topic, rec) not in kinds:
             continue
         if ag is not None:
@@ -296,15 +296,17 @@ def _split(records: Iterable[Record]) -> tuple[list[tuple], list[tuple]]:
     return events, messages
 
 
-def check(path: str | Path | Log, *, progress: bool = False) -> CheckResult:
+def check(path: str | Path | Log, *, progress: bool | None = False) -> CheckResult:
     """Re-run the log's scenario and rule in-process; compare every event and message.
 
     Events are compared on (t_ns, agent, condition), messages on (t_ns, sender, receiver,
     kind, bytes), both in the order recorded. For a log of an unfinished run only its recorded
-    part must be reproduced.
+    part must be reproduced. ``progress`` of the re-run (`RunOptions.progress`): None or True a
+    tqdm bar on stderr when it is a terminal, else a line at every 10 %; False nothing.
     """
     from . import simulation
     from .design import design
+    from .logread import n_agents
     from .scenario import scenario_from_dict
 
     log = open_log(path)
@@ -314,11 +316,13 @@ def check(path: str | Path | Log, *, progress: bool = False) -> CheckResult:
     rule = run_rule(run)
     if not rule:
         raise LogError(f"{log.path}: the 'run' metadata names no rule")
-    sc = scenario_from_dict(sc_data, source=f"{log.path} (scenario metadata)")
-    info = meta.get("run_info") or {}
+    info = meta.get("run_info")
+    info = info if isinstance(info, dict) else {}
     complete = log.finished and bool(info.get("completed", True))
+    # the recorded part first: a damaged log fails here, before a re-run
+    recorded_e, recorded_m = _split(log.typed_records(agent_topics(n_agents(log), ("event", "message"))))
+    sc = scenario_from_dict(sc_data, source=f"{log.path} (scenario metadata)")
     wanted = agent_topics(sc.n_agents, ("event", "message"))
-    recorded_e, recorded_m = _split(log.typed_records(wanted))
     with tempfile.TemporaryDirectory(prefix="cosim-check-") as tmp:
         out = Path(tmp) / "rerun.mcap"
         # the recorded run id: it is inside every payload, so its length sets the message sizes

@@ -14,7 +14,12 @@ def add_parser(sub) -> None:
                                    "kind (query, reply, publication), bytes, mean and minimum "
                                    "inter-event time; totals. Read from the log's summary, without "
                                    "reading the messages; by a full scan, with a warning, if the "
-                                   "file was never finished (an interrupted run).",
+                                   "file was never finished (a run killed hard: it is counted up to "
+                                   "its last chunk). A run that did not complete is labelled "
+                                   "'incomplete: stopped at X s of Y s (...)'. A damaged log is an "
+                                   "error (exit 2), except a finished log whose summary and "
+                                   "'tallies' metadata are intact: then the run's own tallies are "
+                                   "printed, with a warning that the data section is damaged.",
                        epilog="examples:\n  python -m orchestrator count logs/paper_st_seed0.mcap\n"
                               "  python -m orchestrator count logs/paper_st_seed0.mcap --json",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -26,7 +31,9 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     from .. import logread, report
 
-    t = logread.tallies(args.log)
+    # JSON: top-level "completed", "virtual_time_reached_s", "incomplete" (the label or null) and
+    # "damage" (where the data section is damaged when the counts come from the summary, or null)
+    t = logread.tallies(args.log, summary_if_damaged=True)
     if args.json:
         print(json.dumps(t, indent=2))
     else:
@@ -34,4 +41,9 @@ def run(args: argparse.Namespace) -> int:
         tot = t["totals"]
         print(f"totals: {tot['triggers']} triggers, {tot['messages']} messages, "
               f"{tot.get('bytes', 0)} bytes")
+        if t.get("incomplete"):
+            print(t["incomplete"])
+        if t.get("damage"):
+            print(f"(the run's own tallies, from the summary: the data section is damaged: "
+                  f"{t['damage']})")
     return 0

@@ -43,7 +43,8 @@ def add_parser(sub) -> None:
                       help="republish the records onto Zenoh instead of printing them")
     mode.add_argument("--check", action="store_true",
                       help="re-run the stored scenario in-process and compare every event and message "
-                           "(exit 0 if identical, 1 naming the first difference)")
+                           "(exit 0 if identical, 1 naming the first difference); its progress is "
+                           "a bar on stderr when that is a terminal, else a line every 10 %%")
     r.add_argument("--speed", type=float, default=1.0,
                    help="with --publish: multiple of virtual time (default 1; 0: as fast as possible)")
     r.add_argument("--connect", default=None, metavar="ENDPOINT",
@@ -71,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         for opt in ("t_from", "t_to", "agent", "kind"):
             if getattr(args, opt):
                 raise LogError(f"--check compares the whole run; it takes no --{opt.replace('t_', '')}")
-        res = replay.check(log)
+        res = replay.check(log, progress=None)  # a bar on a terminal, else a line every 10 %
         print(res.summary(args.log))
         return 0 if res.ok else 1
     if args.publish:
@@ -87,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
                              agents=_agents(args), on_ready=ready)
         print(f"replay: published {res.records} records under {res.prefix}/** in {res.wall_s:.2f} s")
         return 0
+    from ..logread import completion
+
     kinds = replay.parse_kinds(args.kind)
     print(replay.HEADER)
     n = 0
@@ -94,5 +97,6 @@ def run(args: argparse.Namespace) -> int:
                                             agents=_agents(args), kinds=kinds):
         print(replay.format_record(topic, t_ns, rec))
         n += 1
-    print(f"({n} records)", file=sys.stderr)
+    label = completion(log).label
+    print(f"({n} records)" + (f"; {label}" if label else ""), file=sys.stderr)
     return 0
