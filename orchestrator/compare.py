@@ -47,6 +47,12 @@ def compare_tallies(a: dict[str, Any], b: dict[str, Any], labels: tuple[str, str
             "min_inter_event_s": [xa["inter_event"]["min_s"] if xa else None,
                                   xb["inter_event"]["min_s"] if xb else None],
         })
+        for key in ("delivered", "lost", "resent"):   # under a network (None: that run had none)
+            agents[-1][key] = [(x or {}).get("messages", {}).get(key) for x in (xa, xb)]
+        agents[-1]["age_mean_s"] = [((x or {}).get("age_of_information") or {}).get("mean_s")
+                                    for x in (xa, xb)]
+        agents[-1]["age_max_s"] = [((x or {}).get("age_of_information") or {}).get("max_s")
+                                   for x in (xa, xb)]
     ta, tb = a["totals"], b["totals"]
     sa, sb = a.get("settling") or {}, b.get("settling") or {}
     return {
@@ -59,6 +65,11 @@ def compare_tallies(a: dict[str, Any], b: dict[str, Any], labels: tuple[str, str
             "bytes": [ta.get("bytes"), tb.get("bytes")],
             "bytes_saving_pct": saving_pct(ta.get("bytes") or 0, tb.get("bytes") or 0),
             "triggers": [ta["triggers"], tb["triggers"]],
+            **{key: [ta.get(key), tb.get(key)] for key in ("delivered", "lost", "resent")},
+            "age_mean_s": [(ta.get("age_of_information") or {}).get("mean_s"),
+                           (tb.get("age_of_information") or {}).get("mean_s")],
+            "age_max_s": [(ta.get("age_of_information") or {}).get("max_s"),
+                          (tb.get("age_of_information") or {}).get("max_s")],
         },
         "settling": {k: [sa.get(k), sb.get(k)] for k in SETTLING_KEYS},
         "D0": [sa.get("D0"), sb.get("D0")],

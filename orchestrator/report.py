@@ -20,10 +20,10 @@ def tally_table(t: dict[str, Any], title: str | None = None) -> str:
     for a in agents:  # conditions a rule did not declare, if any
         conds += [c for c in a["triggers"]["by_condition"] if c not in conds]
     ids = [a["id"] for a in agents]
-    L = 33
+    L = 39 if all("delivered" in a["messages"] for a in agents) else 33   # the network rows
     widest = max([len(str(a["messages"]["bytes_sent"])) for a in agents]
                  + [len(str(a["messages"].get("bytes_received", 0))) for a in agents] + [5])
-    w = widest + 1
+    w = max(widest + 1, 9)   # room for the ms rows too
     head = f"{'agent':<{L}}" + "".join(f"{i:>{w}}" for i in ids) + f"{'total':>{w + 2}}"
     lines = [title or f"rule {t.get('rule', t.get('strategy'))}", head]
 
@@ -52,6 +52,16 @@ def tally_table(t: dict[str, Any], title: str | None = None) -> str:
     lines.append(row("bytes sent", [a["messages"]["bytes_sent"] for a in agents]))
     if all("bytes_received" in a["messages"] for a in agents):
         lines.append(row("bytes received", [a["messages"]["bytes_received"] for a in agents]))
+    if all("delivered" in a["messages"] for a in agents):   # under a network
+        for key, label in (("delivered", "delivered (of those sent)"), ("lost", "lost (of those sent)"),
+                           ("resent", "re-sent queries")):
+            lines.append(row(label, [a["messages"][key] for a in agents]))
+        aoi = [a.get("age_of_information") or {} for a in agents]
+        tot = (t.get("totals") or {}).get("age_of_information") or {}
+        lines.append(ms_row("age of information at use, mean (ms)", [x.get("mean_s") for x in aoi],
+                            tot.get("mean_s")))
+        lines.append(ms_row("age of information at use, max (ms)", [x.get("max_s") for x in aoi],
+                            tot.get("max_s")))
     means = [a["inter_event"]["mean_s"] for a in agents]
     mins = [a["inter_event"]["min_s"] for a in agents]
     lines.append(ms_row("mean inter-event (ms)", means, None))
@@ -105,6 +115,18 @@ def compare_table(c: dict[str, Any]) -> str:
     t = c["totals"]
     lines.append(f"{'messages, total':<{L}}{num(t['messages'][0])}{num(t['messages'][1])}{pct(t['saving_pct'])}")
     lines.append(f"{'bytes, total':<{L}}{num(t['bytes'][0])}{num(t['bytes'][1])}{pct(t['bytes_saving_pct'])}")
+    if any(v is not None for v in t.get("delivered", [None, None])):   # under a network
+        for a in c["agents"]:
+            for key in ("delivered", "lost", "resent"):
+                lines.append(f"{key + ', agent ' + str(a['id']):<{L}}{num(a[key][0])}{num(a[key][1])}")
+            lines.append(f"{'age at use mean, agent ' + str(a['id']):<{L}}{ms(a['age_mean_s'][0])}"
+                         f"{ms(a['age_mean_s'][1])}")
+            lines.append(f"{'age at use max, agent ' + str(a['id']):<{L}}{ms(a['age_max_s'][0])}"
+                         f"{ms(a['age_max_s'][1])}")
+        for key in ("delivered", "lost", "resent"):
+            lines.append(f"{key + ', total':<{L}}{num(t[key][0])}{num(t[key][1])}")
+        lines.append(f"{'age at use, mean':<{L}}{ms(t['age_mean_s'][0])}{ms(t['age_mean_s'][1])}")
+        lines.append(f"{'age at use, max':<{L}}{ms(t['age_max_s'][0])}{ms(t['age_max_s'][1])}")
     for a in c["agents"]:
         lines.append(f"{'triggers, agent ' + str(a['id']):<{L}}{num(a['triggers'][0])}{num(a['triggers'][1])}")
     lines.append(f"{'triggers, total':<{L}}{num(t['triggers'][0])}{num(t['triggers'][1])}")

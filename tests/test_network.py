@@ -302,3 +302,33 @@ def test_network_figure_and_replay_check_under_a_network(triangle, tmp_path, cap
     capsys.readouterr()
     assert main(["replay", "--check", str(res.path)]) == 0
     assert "reproduces all" in capsys.readouterr().out
+
+
+def test_count_and_compare_report_the_network(triangle, tmp_path, capsys) -> None:
+    import json
+
+    from orchestrator.cli import main
+
+    sc, ds = triangle
+    a = _run(sc, ds, "st", tmp_path / "ideal.mcap")
+    b = _run(sc.with_network({"delay": 5e-4, "loss": 0.1, "reply_timeout": 2e-3, "retries": 1}),
+             ds, "st", tmp_path / "net.mcap")
+    _, msgs = _records(b.path)
+    capsys.readouterr()
+    assert main(["count", "--json", str(b.path)]) == 0
+    c = json.loads(capsys.readouterr().out)
+    assert c["totals"]["lost"] == sum(not m.delivered for m in msgs) > 0
+    assert c["totals"]["delivered"] == sum(m.delivered for m in msgs)
+    assert c["totals"]["resent"] == sum(m.resent for m in msgs) > 0
+    for row in c["agents"]:
+        mine = [m for m in msgs if m.sender == row["id"]]
+        assert row["messages"]["lost"] == sum(not m.delivered for m in mine)
+        assert row["age_of_information"]["max_s"] >= row["age_of_information"]["mean_s"] >= 5e-4
+    assert main(["count", str(b.path)]) == 0
+    text = capsys.readouterr().out
+    assert "lost (of those sent)" in text and "age of information at use, mean (ms)" in text
+    assert main(["count", "--json", str(a.path)]) == 0
+    assert "lost" not in json.loads(capsys.readouterr().out)["totals"]   # no network: as before
+    assert main(["compare", "--json", str(a.path), str(b.path)]) == 0
+    cmp = json.loads(capsys.readouterr().out)
+    assert cmp["totals"]["lost"] == [None, c["totals"]["lost"]]
