@@ -504,8 +504,9 @@ def figure(sw: Sweep, path: str | Path) -> Path:
 
 def figure_vs_params(sw: Sweep, path: str | Path) -> Path:
     """Final formation error, settling time (5 % of D(0)) and messages (rows) against each swept
-    parameter (columns), one line per rule (and value of the other parameters): the median over
-    the seeds, the seeds' range as a band; a diverged run is an x at the top of the D panel."""
+    parameter (columns): one colour per rule, one line style per value of the other parameters;
+    the median over the seeds (with one line per rule, the seeds' range as a band); a diverged
+    run is an x at the top of the D panel."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     import numpy as np
@@ -516,32 +517,43 @@ def figure_vs_params(sw: Sweep, path: str | Path) -> Path:
     axes = fig.subplots(3, len(names), squeeze=False, sharex="col")
     metrics = (("D_final", "final D(T)"), ("settling_5pct_D0", "settling, 5% of D(0) (s)"),
                ("messages", "messages (total)"))
+    styles = ("-", "--", ":", "-.")
     for c, name in enumerate(names):
         others = [n for n in names if n != name]
-        keys = sorted({(r.rule, tuple(r.params[o] for o in others)) for r in sw.rows},
-                      key=lambda k: (sw.rules.index(k[0]) if k[0] in sw.rules else 99, k[1]))
-        for rule, ov in keys:
-            label = rule + "".join(f", {o}={v:g}" for o, v in zip(others, ov))
-            rs = [r for r in sw.rows if r.rule == rule and tuple(r.params[o] for o in others) == ov]
-            xs = sorted({r.params[name] for r in rs})
-            for row, (attr, ylabel) in enumerate(metrics):
-                ax = axes[row][c]
-                med, lo, hi = [], [], []
-                for x in xs:
-                    vals = [getattr(r, attr) for r in rs if r.params[name] == x]
-                    vals = [v for v in vals if v is not None]
-                    med.append(float(np.median(vals)) if vals else np.nan)
-                    lo.append(min(vals) if vals else np.nan)
-                    hi.append(max(vals) if vals else np.nan)
-                line, = ax.plot(xs, med, marker="o", label=label)
-                ax.fill_between(xs, lo, hi, alpha=0.15, color=line.get_color())
-                if attr == "D_final":
-                    div = [r.params[name] for r in rs if r.diverged_at is not None]
-                    if div:
-                        ax.plot(div, [1.0] * len(div), "x", color=line.get_color(), ms=9,
-                                transform=ax.get_xaxis_transform(), clip_on=False)
-                ax.set_ylabel(ylabel, fontsize=8)
-                ax.grid(True, alpha=0.3)
+        rules = [r for r in sw.rules if any(x.rule == r for x in sw.rows)]
+        combos = sorted({tuple(r.params[o] for o in others) for r in sw.rows})
+        for ci, rule in enumerate(rules):
+            colour = f"C{ci}"
+            for k, ov in enumerate(combos):
+                rs = [r for r in sw.rows if r.rule == rule and tuple(r.params[o] for o in others) == ov]
+                xs = sorted({r.params[name] for r in rs})
+                for row, (attr, ylabel) in enumerate(metrics):
+                    ax = axes[row][c]
+                    med, lo, hi = [], [], []
+                    for x in xs:
+                        vals = [getattr(r, attr) for r in rs if r.params[name] == x]
+                        vals = [v for v in vals if v is not None]
+                        med.append(float(np.median(vals)) if vals else np.nan)
+                        lo.append(min(vals) if vals else np.nan)
+                        hi.append(max(vals) if vals else np.nan)
+                    ax.plot(xs, med, marker="o", ms=3, color=colour, ls=styles[k % len(styles)])
+                    if len(combos) == 1:
+                        ax.fill_between(xs, lo, hi, alpha=0.12, color=colour)
+                    if attr == "D_final":
+                        div = [r.params[name] for r in rs if r.diverged_at is not None]
+                        if div:
+                            ax.plot(div, [1.0] * len(div), "x", color=colour, ms=9,
+                                    transform=ax.get_xaxis_transform(), clip_on=False)
+                    ax.set_ylabel(ylabel, fontsize=8)
+                    ax.grid(True, alpha=0.3)
+        from matplotlib.lines import Line2D
+
+        handles = [Line2D([], [], color=f"C{ci}", label=rule) for ci, rule in enumerate(rules)]
+        if others:
+            handles += [Line2D([], [], color="0.3", ls=styles[k % len(styles)],
+                               label=", ".join(f"{o}={v:g}" for o, v in zip(others, ov)))
+                        for k, ov in enumerate(combos)]
+        axes[0][c].legend(handles=handles, fontsize=7)
         for row in range(3):
             ax = axes[row][c]
             vals = sw.params[name]
@@ -557,9 +569,8 @@ def figure_vs_params(sw: Sweep, path: str | Path) -> Path:
                 if ys and min(ys) > 0 and max(ys) > 20 * min(ys):
                     ax.set_yscale("log")
         axes[2][c].set_xlabel(name)
-        axes[0][c].legend(fontsize=7)
     fig.suptitle(f"{sw.scenario}, T = {sw.horizon:g} s, seeds {','.join(map(str, sw.seeds))}: "
-                 f"median over seeds, band: their range; x: diverged", fontsize=9)
+                 f"median over the seeds; x: a diverged run", fontsize=9)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
