@@ -18,8 +18,8 @@ import numpy as np
 
 from . import triggering as trg
 from . import wire
-from .records import (COND_INIT, KIND_PUBLICATION, KIND_QUERY, KIND_REPLY, EventRecord,
-                      MessageRecord, Sample, finite_or_minus_one)
+from .records import (COND_INIT, KIND_PUBLICATION, KIND_PUSH, KIND_QUERY, KIND_REPLY,
+                      EventRecord, MessageRecord, Sample, finite_or_minus_one)
 from .config import AgentConfig
 from .dynamics import Propagator
 from .errors import AgentError, NeighbourError, WireError
@@ -45,6 +45,12 @@ class Net(Protocol):
                 times: tuple[int, ...] | None = None) -> dict[int, bytes]:
         """The publications of ``senders`` for check ``t_ns`` (under a network: sender k's of
         check ``times[k]``, which may be used again), waiting for them if need be."""
+
+    def push(self, seq: int, payload: bytes) -> None:
+        """Predictive rules: publish this agent's push number ``seq`` to its neighbours."""
+
+    def collect_pushes(self, wants: list[tuple[int, int]]) -> dict[tuple[int, int], bytes]:
+        """Predictive rules: the pushes ``(sender, number)`` of ``wants``, waiting if need be."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +98,13 @@ class AgentCore:
         self.events: list[EventRecord] = []
         self.messages: list[MessageRecord] = []
         self.telemetry: list[Sample] = []
+        if self.mode == "predictive":   # what this agent holds of its neighbours, and they of it
+            from .rules.predict import Held
+
+            self.held: dict[int, Held] = {}
+            self.pushed = Held(0, zeros, np.zeros(m), 0.0)
+            self.push_seq = 0
+            self.controlled_ns = -1     # the instant of the last control event
 
     # ----------------------------------------------------------------- state
     def _segment(self, t0_ns: int, xt0: np.ndarray, E0: np.ndarray, p_held: np.ndarray,
@@ -322,6 +335,100 @@ class AgentCore:
                                                details=finite_or_minus_one(d.details),
                                                t_sample_ns=t_sample_ns, ages_ns=tuple(ages)))
 
+    # ----------------------------------------------------------------- predictive rules
+    def _state(self):
+        from .rules.predict import Own, PredictState
+
+        seg = self.seg
+        return PredictState(Own(seg.t0_ns, seg.s0, seg.p_held, seg.eps_k), self.pushed,
+                            tuple((self.weights[j], self.held.get(j)) for j in self.neighbour_ids))
+
+    def _push(self, t_ns: int, net: Net) -> None:
+        from .rules.predict import Held
+
+        if self.mode != "predictive":
+            raise AgentError(f"agent {self.id}: push for a {self.mode} rule")
+        z = self.rule.own_z(t_ns, self._state())
+        seg = self.seg
+        p_norm = trg.norm(seg.p_held)
+        payload = wire.Push(self.run, t_ns, self.id, self.push_seq, z.tolist(), seg.u_c.tolist(),
+                            p_norm).encode()
+        net.push(self.push_seq, payload)
+        self.push_seq += 1
+        self.pushed = Held(t_ns, z, seg.u_c, p_norm)
+        for j in self.neighbour_ids:
+            self.messages.append(MessageRecord(t_ns, self.id, j, KIND_PUSH, len(payload)))
+
+    def push_step(self, t_ns: int, senders: list[int], seqs: list[int], net: Net) -> None:
+        """At ``t_ns``: take the pushes that arrive now, then push if the push condition holds
+        (a silence push included)."""
+        from .rules.predict import Held
+
+        if self.mode != "predictive":
+            raise AgentError(f"agent {self.id}: push step for a {self.mode} rule")
+        if len(senders) != len(seqs) or any(j not in self.weights for j in senders):
+            raise AgentError(f"agent {self.id}: pushes of {senders}; expected neighbours "
+                             f"{list(self.neighbour_ids)}, one number each")
+        if t_ns < self.seg.t0_ns:
+            raise AgentError(f"agent {self.id}: push step at {t_ns} ns, before its segment "
+                             f"({self.seg.t0_ns} ns)")
+        if senders:
+            wants = list(zip(senders, seqs))
+            got = net.collect_pushes(wants)
+            for j, seq in sorted(wants, key=lambda w: w[1]):   # a sender's pushes in its order
+                m = wire.decode(got[j, seq], wire.Push, run=self.run)
+                n, mm = self.cfg.n, self.cfg.B.shape[1]
+                if m.sender != j or m.seq != seq or m.t_ns > t_ns or len(m.z) != n or len(m.u_c) != mm:
+                    raise WireError(f"agent {self.id}: push {m.seq} of agent {m.sender} at "
+                                    f"{m.t_ns} ns; expected push {seq} of agent {j}, by {t_ns} ns")
+                old = self.held.get(j)
+                if old is None or m.t_ns >= old.s_ns:   # an older push arriving late is ignored
+                    self.held[j] = Held(m.t_ns, np.array(m.z), np.array(m.u_c), m.p_norm)
+        if not self.started:
+            if t_ns != 0:
+                raise AgentError(f"agent {self.id}: first push step at {t_ns} ns; expected 0")
+            if not senders:  # every agent tells its initial state first
+                self._push(t_ns, net)
+            return
+        f = self.rule.fires(t_ns, self._state())
+        if (f.push or f.silence) and self.pushed.s_ns != t_ns:
+            self._push(t_ns, net)
+
+    def control_step(self, t_ns: int, net: Net) -> None:
+        """At ``t_ns``: a control event when (13) holds on p~ or (14) on eps (the initial sample
+        at t = 0 in any case), with a push when the rule pushes on control."""
+        if self.mode != "predictive":
+            raise AgentError(f"agent {self.id}: control step for a {self.mode} rule")
+        if self.controlled_ns == t_ns:
+            return   # one control event per instant: p_i(t_k) = p~_i(t) now
+        state = self._state()
+        if self.started:
+            f = self.rule.fires(t_ns, state)
+            if f.control is None:
+                return
+            condition, details = f.control, f.details
+        else:
+            condition, details = COND_INIT, {}
+        self._telemetry_until(t_ns)
+        xt, E, _, _ = self._own(t_ns)
+        p = self.rule.p_tilde(t_ns, state)
+        ev = self._resample(t_ns, xt, E, p, self.cfg.C @ E, condition)
+        self.controlled_ns = t_ns
+        self.events.append(dataclasses.replace(ev, details=finite_or_minus_one(
+            {k: float(v) for k, v in details.items()})))
+        if (self.rule.push_on_control or condition == COND_INIT) and \
+                not np.array_equal(self.seg.u_c, self.pushed.u_c):
+            self._push(t_ns, net)
+
+    def plan_step(self, t_ns: int) -> None:
+        """The next instant at which something holds, from what the agent now holds."""
+        if self.mode != "predictive":
+            raise AgentError(f"agent {self.id}: plan step for a {self.mode} rule")
+        nxt, _ = self.rule.plan(t_ns, self._state())
+        if nxt <= t_ns:
+            raise AgentError(f"agent {self.id}: planned {nxt} ns at {t_ns} ns; expected a later instant")
+        self.next_ns = nxt
+
     # ----------------------------------------------------------------- monitored rules
     def begin_check(self, t_ns: int) -> bytes:
         """A monitoring check at t: publish x_hat_i(t) to the neighbours (returns the payload)."""
@@ -386,7 +493,7 @@ class AgentCore:
         """The buffered records as a `wire.Report` (then cleared); ``error`` and the agent at
         fault (``culprit``, -1: this one) when the command failed."""
         rep = wire.Report(self.run, self.id, error, culprit,
-                          self.next_ns if self.mode == "scheduled" else -1,
+                          self.next_ns if self.mode != "monitored" else -1,
                           [e.to_wire() for e in self.events], [m.to_wire() for m in self.messages],
                           [s.to_wire() for s in self.telemetry])
         self.events, self.messages, self.telemetry = [], [], []

@@ -38,7 +38,8 @@ COND_INIT = "init"
 KIND_QUERY = "query"
 KIND_REPLY = "reply"
 KIND_PUBLICATION = "publication"
-MESSAGE_KINDS = (KIND_QUERY, KIND_REPLY, KIND_PUBLICATION)
+KIND_PUSH = "push"          # predictive rules: an agent's state told to its neighbours
+MESSAGE_KINDS = (KIND_QUERY, KIND_REPLY, KIND_PUBLICATION, KIND_PUSH)
 
 #: What became of a message under a network (`MessageRecord.fate`); without one every message is
 #: delivered at the instant it is sent and its record has no fate.

@@ -67,7 +67,8 @@ class Runtime:
         try:
             cmd = wire.decode(payload, (wire.Init, wire.Grant, wire.Schedule, wire.Window,
                                         wire.Finish, wire.Stop, wire.Fetch, wire.Apply,
-                                        wire.NetWindow), run=self.run)
+                                        wire.NetWindow, wire.PushStep, wire.ControlStep,
+                                        wire.PlanStep), run=self.run)
             return (yield from self._dispatch(cmd))
         except NeighbourError as exc:
             return self._error(str(exc), exc.neighbour)
@@ -128,6 +129,12 @@ class Runtime:
                     raise AgentError(f"agent {self.agent_id}: check at {t} ns told to use a later publication")
                 got = (yield Collect(t, tuple(times), tuple(times.values()))) if times else {}
                 core.end_check(t, got, times)
+        elif isinstance(cmd, wire.PushStep):
+            core.push_step(cmd.t_ns, cmd.senders, cmd.seqs, self.net)
+        elif isinstance(cmd, wire.ControlStep):
+            core.control_step(cmd.t_ns, self.net)
+        elif isinstance(cmd, wire.PlanStep):
+            core.plan_step(cmd.t_ns)
         elif isinstance(cmd, wire.Finish):
             core.finish(cmd.t_ns)
         return core.take_report()

@@ -47,6 +47,7 @@ _CHECKS: dict[str, Any] = {
     "list": lambda v: type(v) is list,
     "map": lambda v: type(v) is dict,
     "opt_str": lambda v: v is None or type(v) is str,
+    "float": lambda v: type(v) is float and math.isfinite(v),
 }
 
 
@@ -123,6 +124,23 @@ class Estimate(Message):
     t_ns: int
     sender: int
     x_hat: list
+
+
+@_register
+@dataclass(frozen=True)
+class Push(Message):
+    """Predictive rules: agent ``sender`` tells its neighbours z = x_hat - h, the control part
+    u_c = alpha K p_i(t_k) and ||p_i(t_k)|| it holds at ``t_ns``, its ``seq``-th push (from 0)."""
+
+    TAG: ClassVar[int] = 4
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "int", "nat", "floats", "floats", "float")
+    run: str
+    t_ns: int
+    sender: int
+    seq: int
+    z: list
+    u_c: list
+    p_norm: float
 
 
 @_register
@@ -217,6 +235,43 @@ class NetWindow(Message):
     t0_ns: int
     t1_ns: int
     use: list
+
+
+@_register
+@dataclass(frozen=True)
+class PushStep(Message):
+    """Predictive rules, at ``t_ns``: take the pushes that arrive now (``senders[k]``'s push
+    number ``seqs[k]``), then push if your push condition holds."""
+
+    TAG: ClassVar[int] = 19
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat", "ints", "ints")
+    run: str
+    t_ns: int
+    senders: list
+    seqs: list
+
+
+@_register
+@dataclass(frozen=True)
+class ControlStep(Message):
+    """Predictive rules, at ``t_ns``: a control event if your condition holds (the initial
+    sample at t = 0), and a push with it when the rule says so."""
+
+    TAG: ClassVar[int] = 21
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat")
+    run: str
+    t_ns: int
+
+
+@_register
+@dataclass(frozen=True)
+class PlanStep(Message):
+    """Predictive rules, at ``t_ns``: compute your next instant from what you now hold."""
+
+    TAG: ClassVar[int] = 22
+    SPEC: ClassVar[tuple[str, ...]] = ("str", "nat")
+    run: str
+    t_ns: int
 
 
 @_register

@@ -25,7 +25,7 @@ from agent.config import AgentConfig
 from agent.records import (NS, ErrorRecord, EventRecord, FormationRecord, MessageRecord, Sample,
                            StateRecord)
 
-from . import netloop
+from . import netloop, predloop
 from .clock import Clock, to_ns
 from .network import Network
 from .errors import RunDiverged, RunError
@@ -263,7 +263,10 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
             options.on_start(swarm)
         net = scenario.network
         pairs = [(i, j) for i in nbrs for j, _ in nbrs[i]]
-        if net is not None and not net.is_ideal(pairs):
+        ideal = net is None or net.is_ideal(pairs)
+        if rule_cls.mode == "predictive":
+            predloop.run_loop(swarm, clock, nbrs, absorb, None if ideal else Network(net))
+        elif not ideal:
             if rule_cls.mode == "scheduled":
                 netloop.scheduled_loop(swarm, clock, nbrs, absorb, Network(net),
                                        net.reply_timeout(pairs), net.retries)

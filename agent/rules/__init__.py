@@ -8,6 +8,9 @@ A rule is one of two modes, and the orchestrator only knows the mode:
 - ``monitored``: the orchestrator ticks a monitoring period; at every check each agent publishes
   its estimate to its neighbours and the rule decides from p_i(t) whether to resample
   (event-triggered control with continuous communication).
+- ``predictive``: agents predict their neighbours from the model between pushes; the rule says
+  what holds at an instant (`Rule.fires`: a push, a control event) and the next instant at which
+  something will (`Rule.plan`), from what the agent holds (`agent.rules.predict`).
 
 The paper's two schemes are the rules ``et`` (Theorem 1, `agent.rules.et`) and ``st`` (Theorem 3,
 `agent.rules.st`); ``st-local`` (`agent.rules.st_local`) is T1 (56) with a local output-error
@@ -195,7 +198,7 @@ class Rule:
     """
 
     name: ClassVar[str]
-    mode: ClassVar[str]                 # "scheduled" | "monitored"
+    mode: ClassVar[str]                 # "scheduled" | "monitored" | "predictive"
     conditions: ClassVar[tuple[str, ...]]
     params: ClassVar[tuple[Param, ...]] = ()
 
@@ -208,6 +211,9 @@ class Rule:
         raise NotImplementedError
 
     def check(self, ctx: CheckContext) -> Verdict:  # monitored rules
+        raise NotImplementedError
+
+    def plan(self, t_ns: int, state):  # predictive rules: (next instant, what fires then)
         raise NotImplementedError
 
     @final
@@ -242,6 +248,9 @@ class Rule:
 
 
 # ------------------------------------------------------------------ the registry
+#: The modes, and the method a rule of each mode implements.
+MODES = {"scheduled": "next_instant", "monitored": "check", "predictive": "plan"}
+
 _RULES: dict[str, type[Rule]] = {}
 
 #: name -> rule class, read-only: `register` adds to it (prefer `get_rule` and `rule_names`).
@@ -254,8 +263,9 @@ def register(cls: type[Rule]) -> type[Rule]:
     if not isinstance(cls, type) or not issubclass(cls, Rule):
         raise RuleError(f"{what}: expected a subclass of agent.rules.Rule")
     mode = getattr(cls, "mode", None)
-    if mode not in ("scheduled", "monitored"):
-        raise RuleError(f"rule {cls.__name__}.mode = {mode!r}; expected 'scheduled' or 'monitored'")
+    if mode not in MODES:
+        raise RuleError(f"rule {cls.__name__}.mode = {mode!r}; expected 'scheduled', 'monitored' "
+                        f"or 'predictive'")
     name, conditions = getattr(cls, "name", None), getattr(cls, "conditions", None)
     if not isinstance(name, str) or not name or not isinstance(conditions, tuple) or not conditions \
             or not all(isinstance(c, str) and c for c in conditions) or len(set(conditions)) < len(conditions):
@@ -268,7 +278,7 @@ def register(cls: type[Rule]) -> type[Rule]:
         raise RuleError(f"rule {name!r}: params = {params!r}; expected a tuple of Params with distinct names")
     if cls.decide is not Rule.decide or cls.verdict is not Rule.verdict:
         raise RuleError(f"rule {name!r} overrides decide or verdict; implement next_instant or check")
-    method = "next_instant" if mode == "scheduled" else "check"
+    method = MODES[mode]
     if getattr(cls, method) is getattr(Rule, method):
         raise RuleError(f"rule {name!r}: a {mode} rule implements {method}")
     old = _RULES.get(name)
@@ -443,4 +453,4 @@ def load_plugins(spec: str | None = None) -> list[str]:
 
 
 # The built-in rules register themselves (after everything above, which they import).
-from . import et, st, st_local  # noqa: E402,F401
+from . import et, predict, st, st_local  # noqa: E402,F401
