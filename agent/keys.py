@@ -18,6 +18,13 @@ def orchestrator_alive(run: str) -> str:
     return f"cosim/{run}/orchestrator"
 
 
+def host(run: str, name: str, agents: tuple[int, ...] | str) -> str:
+    """Liveliness token of a host command (``python -m orchestrator host``) and the agents it
+    started: ``cosim/<run>/host/<name>/3_4_7``; ``host(run, '*', '*')`` matches every host."""
+    ids = agents if isinstance(agents, str) else "_".join(str(i) for i in agents)
+    return f"cosim/{run}/host/{name}/{ids}"
+
+
 def replay(run: str, channel: str) -> str:
     """Where `replay --publish` republishes a recorded channel (``/agent_3/event`` -> ``.../agent_3/event``)."""
     return f"cosim/{run}/replay/{channel.strip('/')}"

@@ -11,6 +11,8 @@ Protocol, one line each way (the orchestrator is the only client, over this proc
 - out: ``exit <pid> <code>`` when an agent ends (code < 0: killed by that signal)
 - end of input (the orchestrator closed the pipe or died): the launcher exits; its agents leave on
   their own when their router goes.
+- the launcher's death, however it comes (killed, or at the end of input), sends each of its
+  agents still running SIGTERM (``PR_SET_PDEATHSIG``): no agent outlives it unnoticed.
 
 (multiprocessing's forkserver was not used: its children re-import the parent's ``__main__``,
 which here is the CLI or pytest.)
@@ -25,10 +27,29 @@ import signal
 import sys
 
 
-def _child(endpoint: str, run: str, agent_id: int, timeout: float) -> None:
+#: prctl(2) of libc, loaded before any fork (None where there is none: no parent-death signal).
+_PRCTL = None
+PR_SET_PDEATHSIG = 1
+
+
+def _load_prctl() -> None:
+    global _PRCTL
+    try:
+        import ctypes
+
+        _PRCTL = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        _PRCTL = None
+
+
+def _child(endpoint: str, run: str, agent_id: int, timeout: float, launcher_pid: int = 0) -> None:
     """In the forked agent: drop the launcher's pipes and state, run the agent, never return."""
     code = 1
     try:
+        if _PRCTL is not None:                   # SIGTERM when the launcher dies
+            _PRCTL(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+            if launcher_pid and os.getppid() != launcher_pid:   # it died before the prctl
+                os._exit(1)
         os.setsid()                              # own session: terminal signals do not reach it
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
@@ -68,6 +89,7 @@ def _reap(out) -> None:
 def main() -> int:
     from . import preload  # noqa: F401  (the point of this process)
 
+    _load_prctl()
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # the orchestrator handles Ctrl-C
     out = sys.stdout
     out.write("ready\n")
@@ -91,9 +113,10 @@ def main() -> int:
                 out.flush()
                 continue
             _, agent_id, endpoint, run, timeout = parts
+            me = os.getpid()
             pid = os.fork()
             if pid == 0:
-                _child(endpoint, run, int(agent_id), float(timeout))
+                _child(endpoint, run, int(agent_id), float(timeout), me)
             out.write(f"pid {agent_id} {pid}\n")
             out.flush()
 

@@ -49,6 +49,7 @@ class ZenohNet:
         self._inbox: dict[tuple[int, int], bytes] = {}
         self._now = 0                     # the last check collected: older estimates are stale
         self._used: dict[int, int] = {}   # under a network: sender -> newest publication used
+        self._pushes: dict[tuple[int, int], bytes] = {}   # (seq, sender) -> push (predictive)
         self._conflict: str | None = None
         self._cond = threading.Condition()
         self._publisher = None
@@ -146,11 +147,19 @@ class ZenohNet:
     def _on_estimate(self, j: int, sample) -> None:
         data = sample.payload.to_bytes()
         try:
-            m = wire.decode(data, wire.Estimate, run=self.run)
+            m = wire.decode(data, (wire.Estimate, wire.Push), run=self.run)
             if m.sender != j:
-                raise WireError(f"estimate on agent {j}'s key claims sender {m.sender}")
+                raise WireError(f"publication on agent {j}'s key claims sender {m.sender}")
         except WireError as exc:
             log.warning(f"agent {self.id}: dropped a publication: {exc}")
+            return
+        if isinstance(m, wire.Push):
+            with self._cond:
+                seen = self._pushes.get((m.seq, j))
+                if seen is not None and seen != data:
+                    self._conflict = f"two different pushes {m.seq} of agent {j}"
+                self._pushes[m.seq, j] = data
+                self._cond.notify_all()
             return
         with self._cond:
             key = (m.t_ns, j)
@@ -192,6 +201,24 @@ class ZenohNet:
             for key in [k for k in self._inbox if k[0] < self._used.get(k[1], -1)]:
                 del self._inbox[key]
             return {j: self._inbox[want[j], j] for j in senders}
+
+    def push(self, seq: int, payload: bytes) -> None:
+        assert self._publisher is not None
+        self._publisher.put(payload)
+
+    def collect_pushes(self, wants: list[tuple[int, int]]) -> dict[tuple[int, int], bytes]:
+        with self._cond:
+            ok = self._cond.wait_for(
+                lambda: self._conflict is not None or all((s, j) in self._pushes for j, s in wants),
+                timeout=self.timeout)
+            if self._conflict is not None:
+                raise AgentError(f"agent {self.id}: {self._conflict} (a foreign publisher on the run's keys)")
+            if not ok:
+                missing = [(j, s) for j, s in wants if (s, j) not in self._pushes]
+                raise NeighbourError(f"agent {self.id}: no push {missing[0][1]} of neighbour "
+                                     f"{missing[0][0]} within {self.timeout:.3g} s (dead or hung?)",
+                                     missing[0][0])
+            return {(j, s): self._pushes.pop((s, j)) for j, s in wants}
 
     def close(self) -> None:
         """Undeclare what this net declared; each on its own, so one failure does not keep the others."""
@@ -289,7 +316,7 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 had_core = rt.core is not None
                 reply = rt.handle(payload)
-                if not had_core and rt.core is not None and rt.core.mode == "monitored":
+                if not had_core and rt.core is not None and rt.core.mode != "scheduled":
                     net.subscribe(rt.core.neighbour_ids)
                 trace.mark("c2", agent_id)
                 query.reply(query.key_expr, reply)
@@ -317,7 +344,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--id", type=int, required=True, help="agent id, 1-based as in the paper")
     p.add_argument("--timeout", type=float, default=10.0,
                    help="seconds to wait for a neighbour before failing the event (default 10)")
+    p.add_argument("--credentials", default=None, metavar="FILE",
+                   help="Zenoh user and password: one line user:password in a file only you can read "
+                        "(chmod 600); or set FORMATION_COSIM_ZENOH_USER and _PASSWORD")
     args = p.parse_args(argv)
     if args.id < 1:
         p.error(f"--id must be >= 1; got {args.id}")
+    from . import credentials
+
+    try:  # by the environment, as for the agents a launcher forks: never on a command line
+        if args.credentials is not None:
+            os.environ[credentials.ENV_FILE] = str(credentials.check_private(args.credentials))
+        credentials.from_env()
+    except credentials.CredentialsError as exc:
+        _setup_logging()
+        log.error(f"agent {args.id}: {exc}")
+        return 2
     return serve(args.connect, args.run, args.id, args.timeout)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from . import credentials
 from .errors import AgentError
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "broker_config"
@@ -23,4 +24,5 @@ def load(name: str, *, listen: str | None = None, connect: str | None = None):
         conf.insert_json5("listen/endpoints", json.dumps([listen]))
     if connect is not None:
         conf.insert_json5("connect/endpoints", json.dumps([connect]))
+    credentials.apply(conf)  # user/password of $FORMATION_COSIM_ZENOH_* (agent/credentials.py)
     return conf

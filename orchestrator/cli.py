@@ -19,7 +19,8 @@ from .errors import LogError, OrchestratorError, RunError, ScenarioError
 from .outpaths import OutputPathError
 
 #: Subcommands, in the order --help lists them.
-COMMANDS = ["run", "design", "count", "replay", "plot", "compare", "sweep", "bench"]
+COMMANDS = ["run", "design", "count", "replay", "plot", "compare", "sweep", "bench", "host",
+            "router"]
 
 EXAMPLES = """examples:
   python -m orchestrator run

@@ -4,19 +4,30 @@
 an agent starts as a fork in milliseconds instead of a fresh interpreter's ~0.5 s; a
 `LaunchedAgent` stands for one such fork with the part of `subprocess.Popen`'s API the swarm
 uses. `free_port` finds the embedded router's port.
+
+Each agent is also held by a pidfd (Linux 5.3+) from the moment its pid is known, so that it can
+be signalled and waited for safely even when the launcher, its parent, is gone: the launcher's
+death is reported (``on_gone``) rather than leaving agents nobody watches; the agents themselves
+get SIGTERM from the kernel then (``agent.launcher``).
 """
 
 from __future__ import annotations
 
 import os
+import select
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
+from typing import Callable
 
 from .errors import RunError
+
+#: What `LaunchedAgent.poll` returns for an agent that has ended after its launcher died: the
+#: launcher was its parent, so its exit status is lost.
+EXIT_UNKNOWN = 255
 
 
 def free_port() -> int:
@@ -30,13 +41,20 @@ class Launcher:
     """The orchestrator's end of ``python -m agent.launcher`` (a forkserver preloaded with the
     agent's imports): start agents as forks of it, learn when they end."""
 
-    def __init__(self, env: dict[str, str] | None = None, start_timeout: float = 60.0) -> None:
+    def __init__(self, env: dict[str, str] | None = None, start_timeout: float = 60.0,
+                 on_gone: Callable[[str], None] | None = None) -> None:
         self._p = subprocess.Popen([sys.executable, "-m", "agent.launcher"], stdin=subprocess.PIPE,
                                    stdout=subprocess.PIPE, env=env, text=True, bufsize=1)
         self._cond = threading.Condition()
         self._pids: dict[int, int] = {}
+        self._pidfds: dict[int, int] = {}   # pid -> pidfd of each agent whose end is not known yet
         self.exits: dict[int, int] = {}
         self._ready = False
+        self._closing = False
+        #: Why the launcher is gone, when it went before `close` ("the agent launcher (pid N) was
+        #: killed by signal 9"); ``on_gone`` is called with it, from the reader thread.
+        self.gone: str | None = None
+        self._on_gone = on_gone
         self._reader = threading.Thread(target=self._read, name="launcher-reader", daemon=True)
         self._reader.start()
         self.start_timeout = start_timeout
@@ -49,13 +67,62 @@ class Launcher:
                 if parts == ["ready"]:
                     self._ready = True
                 elif len(parts) == 3 and parts[0] == "pid":
-                    self._pids[int(parts[1])] = int(parts[2])
+                    pid = int(parts[2])
+                    try:  # at once: the agent cannot have been reaped and its pid reused yet
+                        self._pidfds[pid] = os.pidfd_open(pid)
+                    except (OSError, AttributeError):  # ended already (its exit line follows)
+                        pass
+                    self._pids[int(parts[1])] = pid
                 elif len(parts) == 3 and parts[0] == "exit":
                     self.exits[int(parts[1])] = int(parts[2])
+                    fd = self._pidfds.pop(int(parts[1]), None)
+                    if fd is not None:
+                        os.close(fd)
                 self._cond.notify_all()
+        reason = None
+        if not self._closing:
+            try:
+                rc = self._p.wait(2.0)
+            except subprocess.TimeoutExpired:  # closed its output but lives on: as good as gone
+                rc = None
+            how = (f"was killed by signal {-rc}" if rc is not None and rc < 0 else
+                   f"exited with code {rc}" if rc is not None else "stopped answering")
+            reason = f"the agent launcher (pid {self._p.pid}) {how}"
         with self._cond:
             self._ready = None  # type: ignore[assignment]  (the launcher is gone)
+            self.gone = reason
             self._cond.notify_all()
+        if reason is not None and self._on_gone is not None:
+            self._on_gone(reason)
+
+    def _ended(self, pid: int, timeout: float = 0.0) -> bool:
+        """Whether agent ``pid`` has ended, waiting up to ``timeout`` s on its pidfd (once the
+        launcher is gone, the only way to learn it). Call with ``_cond`` released."""
+        with self._cond:
+            if pid in self.exits:
+                return True
+            fd = self._pidfds.get(pid)
+        if fd is None:
+            return True
+        try:
+            return bool(select.select([fd], [], [], max(0.0, timeout))[0])
+        except (OSError, ValueError):  # closed meanwhile: its exit line came
+            return True
+
+    def send_signal(self, pid: int, sig: int) -> None:
+        """Signal agent ``pid`` if it is still running, through its pidfd (never another
+        process that took its pid)."""
+        with self._cond:
+            if pid in self.exits:
+                return
+            fd = self._pidfds.get(pid)
+            try:
+                if fd is not None:
+                    signal.pidfd_send_signal(fd, sig)
+                elif self._ready is not None:  # no pidfd (not Linux?): the launcher still reaps it
+                    os.kill(pid, sig)
+            except (ProcessLookupError, OSError):
+                pass
 
     def spawn(self, agent_id: int, endpoint: str, run: str, timeout: float) -> "LaunchedAgent":
         assert self._p.stdin is not None
@@ -88,6 +155,7 @@ class Launcher:
     def close(self) -> None:
         """Close the launcher's input: it exits (its agents must have been stopped already)."""
         try:
+            self._closing = True
             if self._p.stdin is not None:
                 self._p.stdin.close()
         except OSError:
@@ -98,6 +166,10 @@ class Launcher:
             self._p.kill()
             self._p.wait()
         self._reader.join(1.0)
+        with self._cond:
+            for fd in self._pidfds.values():
+                os.close(fd)
+            self._pidfds.clear()
 
 
 class LaunchedAgent:
@@ -108,21 +180,32 @@ class LaunchedAgent:
         self.pid = pid
 
     def poll(self) -> int | None:
+        """Its exit code (negative: killed by that signal; `EXIT_UNKNOWN`: ended after the
+        launcher died), or None while it runs."""
         with self._l._cond:
-            return self._l.exits.get(self.pid)
-
-    def wait(self, timeout: float | None = None) -> int:
-        code = self._l.wait_exit(self.pid, timeout)
-        if code is None:
-            raise subprocess.TimeoutExpired("agent", timeout or 0.0)
+            code = self._l.exits.get(self.pid)
+            gone = self._l._ready is None
+        if code is None and gone and self._l._ended(self.pid):
+            return EXIT_UNKNOWN
         return code
 
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            code = self._l.wait_exit(self.pid, timeout if deadline is None else
+                                     max(0.0, deadline - time.monotonic()))
+            if code is not None:
+                return code
+            left = None if deadline is None else deadline - time.monotonic()
+            if self._l._ready is None:  # the launcher is gone: its pidfd tells the end
+                if self._l._ended(self.pid, 0.1 if left is None else min(0.1, max(0.0, left))):
+                    code = self.poll()
+                    return EXIT_UNKNOWN if code is None else code
+            if left is not None and left <= 0:
+                raise subprocess.TimeoutExpired("agent", timeout or 0.0)
+
     def _signal(self, sig: int) -> None:
-        if self.poll() is None:
-            try:
-                os.kill(self.pid, sig)
-            except ProcessLookupError:
-                pass
+        self._l.send_signal(self.pid, sig)
 
     def terminate(self) -> None:
         self._signal(signal.SIGTERM)

@@ -29,6 +29,7 @@ from agent.errors import AgentError, NeighbourError
 from agent.runtime import Collect, Runtime
 from agent import trace
 
+from . import hosts
 from .errors import RunError
 from .launcher import LAUNCHERS, Launcher, free_port
 
@@ -106,6 +107,17 @@ class _InProcessNet:
                 self.swarm.used[self.id, j] = want[j]
         return {j: box[want[j], j] for j in senders}
 
+    def push(self, seq: int, payload: bytes) -> None:
+        self.swarm.pushbox[seq, self.id] = payload
+
+    def collect_pushes(self, wants: list[tuple[int, int]]) -> dict[tuple[int, int], bytes]:
+        box = self.swarm.pushbox
+        missing = [(j, s) for j, s in wants if (s, j) not in box]
+        if missing:
+            raise NeighbourError(f"agent {self.id}: no push {missing[0][1]} of neighbour "
+                                 f"{missing[0][0]}", missing[0][0])
+        return {(j, s): box[s, j] for j, s in wants}
+
 
 class InProcessSwarm:
     """All agents in this process, each behind its own `Runtime` as in a process.
@@ -122,6 +134,7 @@ class InProcessSwarm:
         self.mailbox: dict[tuple[int, int], bytes] = {}   # (t_ns, sender) -> publication
         # under a network: (receiver, sender) -> the newest publication the receiver used
         self.used: dict[tuple[int, int], int] = {}
+        self.pushbox: dict[tuple[int, int], bytes] = {}   # (seq, sender) -> push (predictive rules)
 
     def start(self, configs: list[AgentConfig]) -> None:
         for cfg in configs:
@@ -159,6 +172,7 @@ class InProcessSwarm:
     def close(self) -> None:
         self.runtimes.clear()
         self.mailbox.clear()
+        self.pushbox.clear()
 
 
 def _throw(steps: Any, exc: BaseException) -> bytes:
@@ -209,6 +223,8 @@ class ZenohSwarm:
         self._events: queue.SimpleQueue | None = None
         self._declared: list = []
         self._queriers: dict[int, Any] = {}
+        self._hostdir: hosts.HostDirectory | None = None   # which host command started which agents
+        self._launcher_gone: str | None = None             # why the agent launcher died, if it did
 
     # -- session
     def _open(self) -> None:
@@ -221,8 +237,10 @@ class ZenohSwarm:
             try:
                 self.session = zenoh.open(conf)
             except zenoh.ZError as exc:
+                hint = (hosts.refusal_hint() if hosts.tcp_reachable(self.connect) else
+                        "is a router listening there?")  # listening, yet refused: credentials
                 raise RunError(f"cannot connect to the Zenoh router at {self.connect}: "
-                               f"{_zenoh_reason(exc)} (is a router listening there?)") from None
+                               f"{_zenoh_reason(exc)} ({hint})") from None
             return
         if self.listen is not None:
             try:
@@ -270,6 +288,8 @@ class ZenohSwarm:
         self._declared.append(self.session.liveliness().declare_subscriber(  # no Python thread of its own
             keys.alive(self.run, "*"), zenoh.handlers.Callback(self._on_alive, indirect=False), history=True))
         self._declared.append(self.session.liveliness().declare_token(keys.orchestrator_alive(self.run)))
+        self._hostdir = hosts.HostDirectory(self.session, self.run)
+        self._declared.append(self._hostdir)
         env = dict(os.environ)
         # One BLAS thread per agent: the matrices are 9x9, and N processes each spinning a
         # thread pool on a 2-core machine made every neighbour query ~10x slower.
@@ -279,11 +299,13 @@ class ZenohSwarm:
         # agent is named by the neighbour that waited for it rather than the neighbour itself.
         agent_timeout = max(0.1, 0.7 * self.timeout)
         if self.launcher == "fork":
-            self._launcher = Launcher(env, self.start_timeout)
+            self._launcher = Launcher(env, self.start_timeout, on_gone=self._on_launcher_gone)
         elif self.launcher == "none":
             log.warning(f"run {self.run}: waiting for {len(configs)} agents to connect to "
                         f"{self.endpoint}; start each with\n  python -m agent --connect {self.endpoint} "
-                        f"--run {self.run} --id I --timeout {agent_timeout:g}\nfor I in 1..{len(configs)}")
+                        f"--run {self.run} --id I --timeout {agent_timeout:g}\nfor I in 1..{len(configs)}, "
+                        f"or those of a host with\n  python -m orchestrator host --connect {self.endpoint} "
+                        f"--run {self.run} --agents 1-{len(configs)} --timeout {agent_timeout:g}")
         for cfg in configs:
             if self.launcher == "none":
                 continue
@@ -311,8 +333,41 @@ class ZenohSwarm:
         # Init imports scipy in every agent at once: allow it the start-up time, not a step's.
         self.command({c.agent_id: wire.Init(self.run, c.to_wire()).encode() for c in configs}, "Init",
                      timeout=max(self.timeout, 30.0))
+        if self.launcher == "none":
+            log.info(f"run {self.run}: all {len(configs)} agents connected; running")
+
+    def _on_launcher_gone(self, reason: str) -> None:
+        """The agent launcher died (from its reader thread): the command under way fails now."""
+        with self._alive_cond:
+            self._launcher_gone = reason
+            if self._events is not None:
+                self._events.put(("launcher", 0, None))
+            self._alive_cond.notify_all()
+
+    def _lost_together(self, first: int) -> list[int]:
+        """The agents lost with ``first`` (not started here): those of its host go together when
+        the host is cut off or its processes are killed, within a keep-alive period of each
+        other; wait up to `hosts.LOST_GRACE_S` for them, so that the error names them all."""
+        hostdir = self._hostdir
+        want = hostdir.members(first) if hostdir is not None else set()
+        if not want:  # started by hand: its host is unknown, any loss may be of the same
+            want = set(range(1, self.n + 1))
+        log.warning(f"run {self.run}: agent {first}"
+                    f"{f' of host {hostdir.host_of(first)}' if hostdir and hostdir.host_of(first) else ''}"
+                    f" lost; waiting up to {hosts.LOST_GRACE_S:g} s for the others of its host")
+        deadline = time.monotonic() + hosts.LOST_GRACE_S
+        with self._alive_cond:
+            # ... and for the host command's own session: the router closes faster without it
+            while not (want <= set(self._lost) and (hostdir is None or hostdir.session_gone(first))):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._alive_cond.wait(min(left, 0.05))
+            return sorted(set(self._lost) | {first})
 
     def _check_procs(self, what: str) -> None:
+        if self._launcher_gone is not None:  # its agents go with it (agent.launcher)
+            raise RunError(f"{self._launcher_gone} during {what}; its agents are stopped")
         for i, p in sorted(self.procs.items()):
             rc = p.poll()
             if rc is not None:
@@ -327,6 +382,14 @@ class ZenohSwarm:
                 rc = p.wait(0.5)
             except subprocess.TimeoutExpired:
                 rc = None
+        if self._launcher_gone is not None:
+            return RunError(f"{self._launcher_gone} during {what}; its agents are stopped")
+        if p is None and self.launcher == "none":  # on other hosts: name all that went with it
+            lost = self._lost_together(agent)
+            router = None
+            if self.connect is not None and self.session is not None and not self.session.info.routers_zid():
+                router = self.connect
+            return RunError(hosts.lost_message(lost, what, self._hostdir, router), agent=lost[0])
         how = ("its process was killed by signal %d" % -rc if rc is not None and rc < 0 else
                f"its process exited with code {rc}" if rc is not None else "its connection was lost")
         return RunError(f"agent {agent} disappeared during {what} ({how})", agent=agent)
@@ -341,6 +404,8 @@ class ZenohSwarm:
         with self._alive_cond:
             if self._lost:
                 raise self._lost_error(self._lost[0], what)
+            if self._launcher_gone is not None:
+                self._check_procs(what)
             self._events = events
         trace.mark("o0", len(commands))
         try:
@@ -388,6 +453,8 @@ class ZenohSwarm:
                                    f"(hung?)", agent=late[0])
                 continue
             trace.mark("om", kind, i)
+            if kind == "launcher":
+                self._check_procs(what)
             if kind == "lost":
                 raise self._lost_error(i, what)
             if kind == "done":
@@ -406,6 +473,11 @@ class ZenohSwarm:
                     p.wait(0.5)
                 except subprocess.TimeoutExpired:
                     pass
+            elif self.launcher == "none":  # on another host: its query ends as its link expires,
+                with self._alive_cond:     # just before its token goes; say so, not "hung"
+                    self._alive_cond.wait_for(lambda: i not in self._alive, 0.5)
+                    if i not in self._alive:
+                        raise self._lost_error(i, what)
             self._check_procs(what)
             raise RunError(f"agent {i} did not answer {what} within {timeout} s (hung?)", agent=i)
         return reports
@@ -453,7 +525,7 @@ class ZenohSwarm:
         self._declared.clear()
         self._queriers.clear()
         if self.session is not None:
-            self.session.close()
+            hosts.close_session(self.session, f"run {self.run}")  # bounded: a host may be cut off
             self.session = None
 
 

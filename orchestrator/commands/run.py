@@ -18,6 +18,8 @@ EXAMPLES = """examples:
   python -m orchestrator run --rule et --transport inprocess --bandwidth 31250   # a 250 kbit/s radio
   python -m orchestrator run --rule st --launch none --listen tcp/0.0.0.0:7447 --run-id demo1
       # then on each host: python -m agent --connect tcp/<this host>:7447 --run demo1 --id I
+      # or a host's agents at once: python -m orchestrator host --connect tcp/<this host>:7447 --run demo1 --agents 1-4
+  python -m orchestrator run --rule st --launch none --listen tcp/192.168.1.10:7447 --run-id demo1 --credentials ~/.fcs-users
 """
 
 
@@ -56,6 +58,12 @@ def add_parser(sub) -> None:
     r.add_argument("--launch", choices=("fork", "exec", "none"), default="fork",
                    help="how agent processes start: forks of a preloaded launcher (default, fast), "
                         "fresh interpreters, or none: start them yourself with the printed command")
+    r.add_argument("--credentials", default=None, metavar="FILE",
+                   help="Zenoh user/password authentication: a file of user:password lines only you "
+                        "can read (chmod 600). With --listen the embedded router admits only its "
+                        "users; with --connect this run logs in with its one line. Agents it starts "
+                        "get it too. Also FORMATION_COSIM_ZENOH_CREDENTIALS, or "
+                        "FORMATION_COSIM_ZENOH_USER / _PASSWORD")
     r.add_argument("--run-id", default=None, dest="run_id",
                    help="run id (default: 8 random hex digits); agents started by hand need it. "
                         "It is in every payload: ids of another length change message sizes")
@@ -117,6 +125,29 @@ def with_network_options(sc, args: argparse.Namespace):
         raise ScenarioError(problems, "command line") from None
 
 
+def _use_credentials(path: str | None, client: bool) -> None:
+    """``--credentials FILE`` for this process and the agents it starts (by the environment, never
+    a command line); a problem with it, or with the environment's, is bad input (exit 2).
+    ``client``: a session of this run logs in (``--connect``, or agents it starts), so the file
+    must hold one user:password line; an embedded router alone takes any number."""
+    import os
+
+    from agent import credentials
+
+    try:
+        if path is not None:
+            os.environ[credentials.ENV_FILE] = str(credentials.check_private(path))
+        if client:
+            credentials.from_env()
+        elif os.environ.get(credentials.ENV_FILE):
+            credentials.read_dictionary(os.environ[credentials.ENV_FILE])
+        else:
+            credentials.from_env()
+    except credentials.CredentialsError as exc:
+        opt = "--credentials" if path is not None else "credentials"
+        raise ScenarioError([(opt, None, str(exc))], "command line") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from agent.rules import RuleError, get_rule
 
@@ -129,6 +160,9 @@ def run(args: argparse.Namespace) -> int:
            if v is not None and not (v > 0 and v < float("inf"))]
     if bad:
         raise ScenarioError(bad, "command line")
+    if args.transport == "zenoh":
+        _use_credentials(getattr(args, "credentials", None),
+                         client=args.connect is not None or args.launch != "none")
     out = output_dir(args.out, "--out", "the MCAP logs")
     overrides = {k: getattr(args, k) for k in ("seed", "horizon", "monitor_period", "rule")
                  if getattr(args, k) is not None}
@@ -147,6 +181,10 @@ def run(args: argparse.Namespace) -> int:
     refuse_existing([simulation.log_path(out, sc, r) for r in rules], args.overwrite,
                     elsewhere="--out DIR for another directory")
     start_timeout = args.start_timeout or (600.0 if args.launch == "none" else 60.0)
+    if args.transport == "zenoh" and args.launch == "none" and args.connect is None:
+        from ..hosts import router_runtime
+
+        router_runtime(sc.n_agents + 4)  # its embedded router serves other hosts
     dz = design(sc)
     require_runnable(dz)
     zopts = simulation.ZenohOptions(connect=args.connect, listen=args.listen, launcher=args.launch,

@@ -1,0 +1,636 @@
+"""Agents on several hosts: `python -m orchestrator host`, the standalone `router`, failures
+across hosts, the agent launcher killed, and who may join (Zenoh user/password authentication).
+
+The hosts are network namespaces (``ip netns``) joined to the test's own namespace by veth
+pairs, with addresses of a private /24 the test picks (10.213.X.0/24, a /30 per veth) and no
+route anywhere but that /24: all traffic stays on the loopback or these veths. Everything is
+removed at the end, even on failure (the ``net`` fixture kills what runs in a namespace by pid,
+then deletes it). These tests need root and iproute2; where namespaces cannot be created they
+are skipped, saying why. The others (credentials, the launcher killed) run anywhere.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import secrets
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from agent import credentials
+from agent.records import agent_topics
+from orchestrator import hosts, logread, simulation
+from orchestrator.errors import ScenarioError
+from orchestrator.simulation import RunOptions
+
+ROOT = Path(__file__).resolve().parent.parent
+#: The paper scenario's horizon for the runs compared with an in-process run (1224 ST events).
+HORIZON = 0.02
+#: Zenoh's link lease of broker_config/*.json5: a host cut off is noticed this long after it
+#: last sent anything (its keep-alives go every lease / 4).
+LEASE_S = 3.0
+#: The requirement: a run whose host is lost ends within this of the loss being noticed.
+END_WITHIN_S = 2.0
+
+
+# --------------------------------------------------------------------------- helpers
+def _run(cmd: list[str], check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, capture_output=True, text=True, check=check)
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                ppid = int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            if ppid == pid and alive(int(d)):
+                out.append(int(d))
+    return out
+
+
+def agents_of(pid: int) -> list[int]:
+    """The agents of a host command or orchestrator ``pid``: the children of its launcher."""
+    return [a for launcher in children(pid) for a in children(launcher)]
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def wait_until(cond, limit: float, what: str, step: float = 0.02) -> float:
+    t0 = time.monotonic()
+    while not cond():
+        if time.monotonic() - t0 > limit:
+            raise AssertionError(f"{what}: not within {limit} s")
+        time.sleep(step)
+    return time.monotonic() - t0
+
+
+@dataclass
+class Host:
+    """A namespace standing in for a host: its veth pair and the /30 between them."""
+
+    ns: str
+    outer: str      # the veth end in the test's namespace
+    inner: str      # the end inside the namespace
+    outer_ip: str
+    inner_ip: str
+
+
+class Net:
+    """``n`` namespaces, each joined to this one by a veth pair (see the module's docstring)."""
+
+    def __init__(self, n: int) -> None:
+        self.tag = secrets.token_hex(3)
+        used = _run(["ip", "-4", "addr"]).stdout + _run(["ip", "-4", "route"]).stdout
+        free = [x for x in range(256) if f"10.213.{x}." not in used]
+        if not free:
+            pytest.skip("no free 10.213.X.0/24 for the test's namespaces")
+        self.subnet = random.choice(free)
+        self.hosts: list[Host] = []
+        try:
+            for k in range(1, n + 1):
+                h = Host(f"fcs-{self.tag}-h{k}", f"fcs{self.tag}o{k}", f"fcs{self.tag}i{k}",
+                         f"10.213.{self.subnet}.{4 * k - 3}", f"10.213.{self.subnet}.{4 * k - 2}")
+                _run(["ip", "netns", "add", h.ns])
+                self.hosts.append(h)
+                _run(["ip", "link", "add", h.outer, "type", "veth", "peer", "name", h.inner])
+                _run(["ip", "link", "set", h.inner, "netns", h.ns])
+                _run(["ip", "addr", "add", f"{h.outer_ip}/30", "dev", h.outer])
+                _run(["ip", "link", "set", h.outer, "up"])
+                _run(["ip", "-n", h.ns, "addr", "add", f"{h.inner_ip}/30", "dev", h.inner])
+                _run(["ip", "-n", h.ns, "link", "set", h.inner, "up"])
+                _run(["ip", "-n", h.ns, "link", "set", "lo", "up"])
+                # the test's /24 only (its other veths' addresses), through this host's veth
+                _run(["ip", "-n", h.ns, "route", "add", f"10.213.{self.subnet}.0/24", "via", h.outer_ip])
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def router_ip(self) -> str:
+        """Where the orchestrator or router listens: the test's end of host 1's veth (so host 1 is
+        never the one cut off)."""
+        return self.hosts[0].outer_ip
+
+    def start(self, host: Host, args: list[str], log: Path, env: dict | None = None) -> subprocess.Popen:
+        """``python ARGS`` in ``host``'s namespace (``ip netns exec`` execs it: same pid)."""
+        f = open(log, "w")
+        try:
+            return subprocess.Popen(["ip", "netns", "exec", host.ns, sys.executable, *args], cwd=ROOT,
+                                    stdin=subprocess.DEVNULL, stdout=f, stderr=subprocess.STDOUT, env=env)
+        finally:
+            f.close()
+
+    def pids(self, host: Host) -> list[int]:
+        r = _run(["ip", "netns", "pids", host.ns], check=False)
+        return [int(p) for p in r.stdout.split()]
+
+    def cut(self, host: Host) -> None:
+        _run(["ip", "link", "set", host.outer, "down"])
+
+    def close(self) -> None:
+        """Kill what still runs in the namespaces (by pid), delete them and their veths."""
+        for h in self.hosts:
+            for pid in self.pids(h):
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except OSError:
+                    pass
+        for h in self.hosts:
+            deadline = time.monotonic() + 5
+            while any(alive(p) for p in self.pids(h)) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            _run(["ip", "netns", "del", h.ns], check=False)
+            _run(["ip", "link", "del", h.outer], check=False)  # gone with the namespace, normally
+        self.hosts.clear()
+
+
+def _netns_unavailable() -> str | None:
+    if sys.platform != "linux":
+        return "network namespaces are Linux only"
+    if shutil.which("ip") is None:
+        return "no `ip` command (iproute2) to create network namespaces"
+    if os.geteuid() != 0:
+        return "creating network namespaces needs root"
+    probe = f"fcs-probe-{secrets.token_hex(3)}"
+    r = _run(["ip", "netns", "add", probe], check=False)
+    if r.returncode != 0:
+        return f"`ip netns add` failed: {r.stderr.strip()}"
+    _run(["ip", "netns", "del", probe], check=False)
+    return None
+
+
+@pytest.fixture
+def net(request):
+    """Three namespaces standing in for hosts, removed at the end whatever happens."""
+    reason = _netns_unavailable()
+    if reason is not None:
+        pytest.skip(reason)
+    n = Net(3)
+    try:
+        yield n
+    finally:
+        n.close()
+
+
+@pytest.fixture(scope="module")
+def reference(paper, tmp_path_factory) -> Path:
+    """The in-process run of the scenario the hosts run: paper, rule st, `HORIZON`."""
+    sc, dz = paper
+    out = tmp_path_factory.mktemp("reference") / "i.mcap"
+    return simulation.run(sc.with_overrides(horizon=HORIZON), dz, "st",
+                          simulation.make_swarm("inprocess", sc.n_agents),
+                          RunOptions(path=out, progress=False)).path
+
+
+def typed(path: Path, n: int = 8) -> list:
+    return list(logread.open_log(path).typed_records(agent_topics(n, ["event", "message"])))
+
+
+def raw_messages(path: Path) -> list[tuple[str, int, bytes]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=True)]
+
+
+def host_args(endpoint: str, run: str, agents: str, *extra: str) -> list[str]:
+    return ["-m", "orchestrator", "host", "--connect", endpoint, "--run", run, "--agents", agents,
+            "--start-timeout", "30", *extra]
+
+
+def orchestrator_cmd(tmp_path: Path, run: str, *where: str, horizon: float = HORIZON) -> list[str]:
+    return [sys.executable, "-m", "orchestrator", "run", "--rule", "st", "--horizon", str(horizon),
+            "--launch", "none", "--run-id", run, "--out", str(tmp_path), "--no-progress",
+            "--start-timeout", "60", *where]
+
+
+class Watched:
+    """A command whose stderr lines are read as they come, each with the time it arrived."""
+
+    def __init__(self, cmd: list[str]) -> None:
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.PIPE, text=True)
+        self.lines: list[tuple[float, str]] = []
+        self._cond = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            with self._cond:
+                self.lines.append((time.monotonic(), line.rstrip("\n")))
+                self._cond.notify_all()
+
+    def seen(self, text: str) -> float | None:
+        with self._cond:
+            return next((t for t, ln in self.lines if text in ln), None)
+
+    def wait_for(self, text: str, limit: float) -> float:
+        deadline = time.monotonic() + limit
+        with self._cond:
+            while self.seen(text) is None:
+                if time.monotonic() > deadline or self.proc.poll() is not None:
+                    raise AssertionError(f"no {text!r} within {limit} s: {self.text()}")
+                self._cond.wait(0.1)
+            return self.seen(text)
+
+    def wait(self, limit: float) -> int:
+        return self.proc.wait(limit)
+
+    def text(self) -> str:
+        self._reader.join(5 if self.proc.poll() is not None else 0)
+        with self._cond:
+            return "\n".join(ln for _, ln in self.lines)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def finish(proc: subprocess.Popen, limit: float) -> int:
+    try:
+        return proc.wait(limit)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise AssertionError(f"{proc.args[:8]} still running after {limit} s")
+
+
+def secret_file(path: Path, text: str, mode: int = 0o600) -> Path:
+    path.write_text(text)
+    path.chmod(mode)
+    return path
+
+
+# --------------------------------------------------------------------------- namespaces
+@pytest.mark.timeout(120)
+def test_two_hosts_give_the_in_process_events(net, reference, tmp_path) -> None:
+    """Agents 1-4 on one host, 5-8 on another (each started by one `host` command, before the
+    orchestrator is up: they wait for its router); the orchestrator in the test's namespace with
+    ``run --launch none --listen``. The log's events and messages are the in-process run's."""
+    run_id = secrets.token_hex(4)           # 8 characters, as the in-process run's id
+    endpoint = f"tcp/{net.router_ip}:7447"
+    h1, h2 = net.hosts[:2]
+    hosts_ = [net.start(h1, host_args(endpoint, run_id, "1-4"), tmp_path / "h1.log"),
+              net.start(h2, host_args(endpoint, run_id, "5,6,7,8"), tmp_path / "h2.log")]
+    orch = subprocess.run(orchestrator_cmd(tmp_path, run_id, "--listen", endpoint), cwd=ROOT,
+                          capture_output=True, text=True, timeout=90)
+    codes = [finish(p, 20) for p in hosts_]
+    logs = [(tmp_path / f"h{k}.log").read_text() for k in (1, 2)]
+    assert orch.returncode == 0, orch.stderr
+    assert codes == [0, 0], logs
+    assert "agents 1, 2, 3, 4 done" in logs[0] and "agents 5, 6, 7, 8 done" in logs[1]
+    log = tmp_path / "paper_st_seed0.mcap"
+    assert typed(log) == typed(reference)
+    assert raw_messages(log) == raw_messages(reference)
+    assert logread.metadata(log)["run_info"]["completed"] is True
+    assert net.pids(h1) == [] and net.pids(h2) == []   # each host command left nothing behind
+
+
+@pytest.mark.timeout(120)
+def test_a_host_cut_off_fails_the_run_naming_its_agents(net, tmp_path) -> None:
+    """Host 2's link is cut mid-run (``ip link set <veth> down``). Zenoh notices after its lease
+    (3 s); the orchestrator (CLI) then exits 1 within 2 s with one line naming agents 5-8 of that
+    host, its log finished. The host cut off stops its agents once its router is gone, host 1's
+    leave on the orchestrator's Stop; nothing is left in either namespace."""
+    run_id = secrets.token_hex(4)
+    endpoint = f"tcp/{net.router_ip}:7447"
+    h1, h2 = net.hosts[:2]
+    hosts_ = [net.start(h1, host_args(endpoint, run_id, "1-4"), tmp_path / "h1.log"),
+              net.start(h2, host_args(endpoint, run_id, "5-8"), tmp_path / "h2.log")]
+    orch = Watched(orchestrator_cmd(tmp_path, run_id, "--listen", endpoint, horizon=1.5))
+    try:
+        running = orch.wait_for("agents connected; running", 60)
+        time.sleep(1.0)                       # into the run: a few hundred events
+        cut = time.monotonic()
+        net.cut(h2)
+        code = orch.wait(30)
+        ended = time.monotonic()
+    finally:
+        orch.stop()
+    err = orch.text()
+    assert running and code == 1, err
+    noticed = orch.seen("lost; waiting")
+    errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and "agents 5, 6, 7, 8 of host" in errors[0] and "disappeared" in errors[0], err
+    assert "Traceback" not in err
+    assert noticed is not None and noticed - cut < LEASE_S + 1.0, f"noticed {noticed - cut:.2f} s after the cut"
+    assert ended - noticed < END_WITHIN_S, f"the run ended {ended - noticed:.2f} s after the loss was noticed"
+    print(f"\nlink cut -> loss noticed {noticed - cut:.2f} s -> orchestrator exited {ended - noticed:.2f} s "
+          f"later ({ended - cut:.2f} s after the cut)")
+    log = tmp_path / "paper_st_seed0.mcap"
+    assert logread.has_summary(log)
+    records = [r for _, _, r in logread.iter_records(log, topics=["/run/error"])]
+    assert len(records) == 1 and records[0]["agent"] == 5
+    assert logread.metadata(log)["run_info"]["completed"] is False
+    # both hosts end by themselves: the cut one once Zenoh tells it its router is gone
+    codes = [finish(p, 20) for p in hosts_]
+    gone = time.monotonic() - cut
+    logs = [(tmp_path / f"h{k}.log").read_text() for k in (1, 2)]
+    assert codes[1] == 1 and "is gone" in logs[1], logs[1]
+    assert codes[0] == 0, logs[0]
+    assert net.pids(h1) == [] and net.pids(h2) == []
+    print(f"host cut off: its processes all gone {gone:.2f} s after the cut")
+
+
+@pytest.mark.timeout(120)
+def test_a_hosts_agents_killed_fail_the_run_at_once(net, tmp_path) -> None:
+    """Host 2's agents are killed (SIGKILL) mid-run: the orchestrator (CLI) exits 1 at once with
+    one line naming agents 5-8, its log finished; both host commands end, leaving nothing."""
+    run_id = secrets.token_hex(4)
+    endpoint = f"tcp/{net.router_ip}:7447"
+    h1, h2 = net.hosts[:2]
+    hosts_ = [net.start(h1, host_args(endpoint, run_id, "1-4"), tmp_path / "h1.log"),
+              net.start(h2, host_args(endpoint, run_id, "5-8"), tmp_path / "h2.log")]
+    orch = subprocess.Popen(orchestrator_cmd(tmp_path, run_id, "--listen", endpoint, horizon=1.5),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_until(lambda: len(agents_of(hosts_[1].pid)) >= 4, 60, "host 2's agents")
+        time.sleep(2.0)              # the agents connect, Init, then a few hundred events
+        victims = agents_of(hosts_[1].pid)
+        assert len(victims) == 4
+        t0 = time.monotonic()
+        for pid in victims:
+            os.kill(pid, signal.SIGKILL)
+        _, err = orch.communicate(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        if orch.poll() is None:
+            orch.kill()
+            orch.communicate()
+    assert orch.returncode == 1, err
+    lines = [ln for ln in err.strip().splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and "agents 5, 6, 7, 8 of host" in lines[0], err
+    assert "Traceback" not in err
+    assert took < END_WITHIN_S, f"the run ended {took:.2f} s after the kill"
+    print(f"\nhost's agents killed -> orchestrator exited {took:.2f} s later")
+    codes = [finish(p, 20) for p in hosts_]
+    assert codes[1] == 1 and "killed by signal 9" in (tmp_path / "h2.log").read_text()
+    assert codes[0] == 0
+    log = tmp_path / "paper_st_seed0.mcap"
+    assert logread.has_summary(log) and logread.metadata(log)["run_info"]["completed"] is False
+    assert net.pids(h1) == [] and net.pids(h2) == []
+
+
+@pytest.mark.timeout(120)
+def test_with_authentication_a_client_without_credentials_is_refused(net, reference, tmp_path) -> None:
+    """Everyone joins a standalone router (``router --credentials``) in the test's namespace: the
+    orchestrator (``run --connect --credentials``) and two hosts with the credentials. From a
+    third namespace, a host command without them, and a Zenoh client with a wrong password, are
+    refused at connect; the run records exactly the in-process run's events and messages."""
+    run_id = secrets.token_hex(4)
+    endpoint = f"tcp/{net.router_ip}:7448"
+    users = secret_file(tmp_path / "users", "formation:" + secrets.token_urlsafe(16) + "\n")
+    wrong = secret_file(tmp_path / "wrong", "formation:not-the-password\n")
+    h1, h2, h3 = net.hosts
+    procs: list[subprocess.Popen] = []
+    try:
+        router = subprocess.Popen([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint,
+                                   "--credentials", str(users)], cwd=ROOT, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+        procs.append(router)
+        hosts_ = [net.start(h1, host_args(endpoint, run_id, "1-4", "--credentials", str(users)),
+                            tmp_path / "h1.log"),
+                  net.start(h2, host_args(endpoint, run_id, "5-8", "--credentials", str(users)),
+                            tmp_path / "h2.log")]
+        procs += hosts_
+        orch = subprocess.Popen(orchestrator_cmd(tmp_path, run_id, "--connect", endpoint,
+                                                 "--credentials", str(users)),
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(orch)
+        # meanwhile, from the third host: no credentials, then a wrong password
+        intruder = net.start(h3, host_args(endpoint, run_id, "3"), tmp_path / "h3.log")
+        probe = net.start(h3, ["-c", PROBE, endpoint, str(wrong)], tmp_path / "probe.log")
+        procs += [intruder, probe]
+        assert finish(intruder, 30) == 1
+        assert finish(probe, 30) == 0, (tmp_path / "probe.log").read_text()
+        out, err = orch.communicate(timeout=90)
+        codes = [finish(p, 20) for p in hosts_]
+        router.send_signal(signal.SIGINT)
+        rerr = router.communicate(timeout=10)[1]
+        assert router.returncode == 0, rerr
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    refused = (tmp_path / "h3.log").read_text()
+    assert "refused" in refused and "--credentials" in refused, refused
+    assert len([ln for ln in refused.splitlines() if ln.startswith("error:")]) == 1, refused
+    assert (tmp_path / "probe.log").read_text().split() == ["refused", "refused"]
+    assert orch.returncode == 0, err
+    assert codes == [0, 0]
+    log = tmp_path / "paper_st_seed0.mcap"
+    assert typed(log) == typed(reference)
+    assert raw_messages(log) == raw_messages(reference)
+    assert "user/password authentication on" in rerr
+    assert net.pids(h1) == net.pids(h2) == net.pids(h3) == []
+
+
+#: A Zenoh client of the run's router without credentials, then with the wrong ones (argv[2]):
+#: prints "refused" or "admitted" for each.
+PROBE = """
+import os, sys, zenoh
+from agent import credentials, zenoh_config
+os.environ.pop(credentials.ENV_FILE, None)
+for env in ({}, {credentials.ENV_FILE: sys.argv[2]}):
+    os.environ.update(env)
+    try:
+        zenoh.open(zenoh_config.load("agent", connect=sys.argv[1])).close()
+        print("admitted")
+    except zenoh.ZError:
+        print("refused")
+"""
+
+
+# --------------------------------------------------------------------------- this host only
+def test_killing_the_agent_launcher_fails_the_run_with_one_line(tmp_path) -> None:
+    """The agent launcher (the forkserver the agents are forked from) is killed mid-run. Before,
+    the run went on and ended in a traceback (``subprocess.TimeoutExpired`` from the swarm's
+    close, which waited for exit reports that only the launcher could give). Now: exit 1 with
+    one line naming the launcher, the agents stopped (the kernel sends them SIGTERM when their
+    launcher dies), the log finished."""
+    orch = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "--rule", "st", "--out",
+                             str(tmp_path), "--no-progress"], cwd=ROOT, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_until(lambda: len(agents_of(orch.pid)) >= 8, 60, "the agents")
+        time.sleep(1.0)                            # into the run
+        launcher = children(orch.pid)[0]
+        agents = agents_of(orch.pid)
+        assert "agent.launcher" in cmdline(launcher) and len(agents) == 8
+        t0 = time.monotonic()
+        os.kill(launcher, signal.SIGKILL)
+        _, err = orch.communicate(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        if orch.poll() is None:
+            orch.kill()
+            orch.communicate()
+    assert orch.returncode == 1, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert f"the agent launcher (pid {launcher}) was killed by signal 9" in err
+    assert took < 5.0, took                        # 0.4 s when idle
+    wait_until(lambda: not any(alive(p) for p in agents), 5, "the agents gone")
+    log = tmp_path / "paper_st_seed0.mcap"
+    assert logread.has_summary(log) and logread.metadata(log)["run_info"]["completed"] is False
+
+
+@pytest.fixture
+def local_router():
+    """A router on a free port of 127.0.0.1 (this process), as `python -m orchestrator router`."""
+    from orchestrator.launcher import free_port
+    from orchestrator.router import Router
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with Router(listen=endpoint) as r:
+        yield endpoint, r
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -9)])
+def test_a_host_command_stopped_leaves_nothing(local_router, tmp_path, sig, code) -> None:
+    """SIGINT and SIGTERM reach the host's agents (as SIGTERM: each closes its session); the
+    command exits 130 / 143 once they are gone. Killed outright (SIGKILL), it cannot pass anything
+    on, but its launcher sees its input close and exits, and the kernel stops the agents then."""
+    endpoint, _ = local_router
+    host = subprocess.Popen([sys.executable, *host_args(endpoint, "stoptest", "2,5,7")], cwd=ROOT,
+                            stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_until(lambda: len(agents_of(host.pid)) == 3, 60, "the host's agents")
+        procs = [*children(host.pid), *agents_of(host.pid)]
+        time.sleep(0.5)                            # connected, waiting for their orchestrator
+        host.send_signal(sig)
+        _, err = host.communicate(timeout=20)
+    finally:
+        if host.poll() is None:
+            host.kill()
+            host.communicate()
+    assert host.returncode == code, err
+    wait_until(lambda: not any(alive(p) for p in procs), 5, "the launcher and agents gone")
+    if sig != signal.SIGKILL:
+        assert "Traceback" not in err and "agents 2, 5, 7 stopped" in err, err
+
+
+def test_credentials_file_must_be_private(tmp_path) -> None:
+    path = secret_file(tmp_path / "c", "alice:s3cr:et\n", 0o600)
+    assert credentials.read_file(path) == credentials.Credentials("alice", "s3cr:et", f"file {path}")
+    assert credentials.read_file(path).password == "s3cr:et"         # split at the first ':'
+    assert "s3cr" not in repr(credentials.read_file(path))           # never shown
+    for mode in (0o644, 0o640, 0o604, 0o660):
+        path.chmod(mode)
+        with pytest.raises(credentials.CredentialsError, match=r"chmod 600"):
+            credentials.read_file(path)
+    path.chmod(0o400)
+    assert credentials.read_file(path).user == "alice"
+    bad = secret_file(tmp_path / "bad", "alice\n")
+    with pytest.raises(credentials.CredentialsError, match=r"line 1: expected user:password"):
+        credentials.read_file(bad)
+    two = secret_file(tmp_path / "two", "a:1\n\nb:2\n")
+    assert [c.user for c in credentials.read_dictionary(two)] == ["a", "b"]
+    with pytest.raises(credentials.CredentialsError, match="a client needs exactly one"):
+        credentials.read_file(two)
+    assert credentials.from_env({}) is None
+    env = {credentials.ENV_USER: "bob", credentials.ENV_PASSWORD: "pw"}
+    assert credentials.from_env(env).user == "bob"
+    with pytest.raises(credentials.CredentialsError, match="expected both set"):
+        credentials.from_env({credentials.ENV_USER: "bob"})
+
+
+@pytest.mark.parametrize("argv", [
+    ["-m", "orchestrator", "host", "--connect", "tcp/127.0.0.1:9", "--run", "x", "--agents", "1"],
+    ["-m", "orchestrator", "run", "--rule", "st", "--launch", "none", "--listen", "tcp/127.0.0.1:9"],
+    ["-m", "orchestrator", "router", "--listen", "tcp/127.0.0.1:9"],
+    ["-m", "agent", "--connect", "tcp/127.0.0.1:9", "--run", "x", "--id", "1"],
+])
+def test_a_readable_credentials_file_is_refused_with_one_line(tmp_path, argv) -> None:
+    path = secret_file(tmp_path / "users", "alice:do-not-show\n", 0o644)
+    r = subprocess.run([sys.executable, *argv, "--credentials", str(path)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "mode 0644" in r.stderr and f"chmod 600 {path}" in r.stderr
+    assert "do-not-show" not in r.stderr + r.stdout
+
+
+def test_the_router_refuses_clients_without_valid_credentials(tmp_path, monkeypatch) -> None:
+    """What Zenoh does with ``transport.auth.usrpwd``, through the zenoh Python package: the
+    router's dictionary admits its users; no credentials, a wrong password or an unknown user
+    are refused when the session opens (``zenoh.open`` raises)."""
+    import zenoh
+
+    from agent import zenoh_config
+    from orchestrator.launcher import free_port
+    from orchestrator.router import Router
+
+    users = secret_file(tmp_path / "users", "alice:right\nbob:other\n")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    monkeypatch.setenv(credentials.ENV_FILE, str(users))
+    with Router(listen=endpoint) as router:
+        assert router.auth == f"file {users.resolve()}"
+        monkeypatch.delenv(credentials.ENV_FILE)
+
+        def opens(**env) -> bool:
+            for k in (credentials.ENV_USER, credentials.ENV_PASSWORD):
+                monkeypatch.delenv(k, raising=False)
+            for k, v in env.items():
+                monkeypatch.setenv(k, v)
+            try:
+                zenoh.open(zenoh_config.load("agent", connect=endpoint)).close()
+                return True
+            except zenoh.ZError:
+                return False
+
+        user, pw = credentials.ENV_USER, credentials.ENV_PASSWORD
+        assert opens(**{user: "alice", pw: "right"}) and opens(**{user: "bob", pw: "other"})
+        assert not opens()
+        assert not opens(**{user: "alice", pw: "wrong"})
+        assert not opens(**{user: "carol", pw: "right"})
+
+
+def test_host_and_router_options_are_checked() -> None:
+    assert hosts.parse_agents("3,4,7") == (3, 4, 7)
+    assert hosts.parse_agents("7,1-3") == (1, 2, 3, 7)
+    for bad in ("", "0", "3,3", "4-2", "x", "1,,2", "-1"):
+        with pytest.raises(ScenarioError, match="--agents"):
+            hosts.parse_agents(bad)
+    assert hosts.check_endpoint("tcp/10.0.0.1:7447") and hosts.check_endpoint("tcp/[::1]:7447")
+    for bad in ("10.0.0.1:7447", "tcp/10.0.0.1", "tcp/10.0.0.1:0", "tcp/host:99999"):
+        with pytest.raises(ScenarioError, match="--connect"):
+            hosts.check_endpoint(bad)
+    with pytest.raises(ScenarioError, match="--run"):
+        hosts.check_run_id("a/b")
+
+
+def test_a_router_on_a_busy_port_fails_with_one_line(local_router) -> None:
+    endpoint, _ = local_router                    # taken by the fixture's router
+    r = subprocess.run([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert f"cannot open the Zenoh router on {endpoint}" in r.stderr
