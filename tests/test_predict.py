@@ -91,7 +91,7 @@ def test_small_thresholds_approach_et_with_a_fast_monitor(paper, tmp_path) -> No
              RunOptions(path=tmp_path / "et.mcap", progress=False))
     ev_et = [e for e in _records(et.path)[0] if e.condition != "init"]
     gaps = {}
-    for c in (1e-2, 1e-3):
+    for c in (3e-2, 3e-3):
         pr_sc = scenario_with(base, {"rule.c": c, "rule.delta_0": c / 100}, "predict")
         pr = run(pr_sc, ds, "predict", make_swarm("inprocess", sc.n_agents),
                  RunOptions(path=tmp_path / f"pr{c}.mcap", progress=False))
@@ -100,12 +100,12 @@ def test_small_thresholds_approach_et_with_a_fast_monitor(paper, tmp_path) -> No
         for i in range(1, sc.n_agents + 1):
             a = [e.t_ns for e in ev_et if e.agent == i]
             b = [e.t_ns for e in ev_pr if e.agent == i]
-            if c == 1e-3:
+            if c == 3e-3:
                 assert len(a) == len(b)
             d += [abs(x - y) for x, y in zip(a[:2], b[:2])]   # before the runs drift apart
         gaps[c] = float(np.mean(d))
     assert len(ev_et) > 15
-    assert gaps[1e-3] < 0.3 * gaps[1e-2] and gaps[1e-3] < 300   # ns
+    assert gaps[3e-3] < 0.3 * gaps[3e-2] and gaps[3e-3] < 300   # ns
 
 
 def test_zenoh_and_in_process_give_the_same_predict_log(paper, tmp_path) -> None:

@@ -25,9 +25,10 @@ from .predict_math import EMPTY, SCAN_STEP, Firing, Held, Own, Predictor
 
 __all__ = ["EMPTY", "Firing", "Held", "Own", "PredictState", "Predict"]
 
-#: The defaults of c and delta_0 (the setting of the study in the README).
-C_DEFAULT = 0.05
-DELTA_0_DEFAULT = 0.02
+#: The defaults: the best setting of the study in the README (95 times fewer messages than st
+#: over seeds 0-4, settling no later, D(1.5) at most 0.88 times st's).
+C_DEFAULT = 0.8
+DELTA_0_DEFAULT = 0.005
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ class Predict(Rule):
         Param("c", C_DEFAULT, float, lo=0.0, doc="push when ||d_i|| >= c ||p~_i|| + delta_0"),
         Param("delta_0", DELTA_0_DEFAULT, float, lo=0.0,
               doc="the absolute part of the push threshold, in units of x"),
-        Param("push_on_control", True, bool, doc="push at each control event too"),
+        Param("push_on_control", False, bool, doc="push at each control event too"),
         Param("max_silence", 0.0, float, lo=0.0,
               doc="push at least this often, in seconds (0: no such bound)"),
         Param("relative", False, bool,
