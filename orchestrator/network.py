@@ -24,7 +24,7 @@ import numpy as np
 
 from agent.records import FATE_DELIVERED, FATE_LOST, FATE_OUTAGE
 
-from .validate import Problems, integer, is_finite, is_number, real
+from .validate import Problems, integer, is_number, real
 
 NS = 1_000_000_000
 

@@ -9,13 +9,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from agent.records import FATE_DELIVERED, FATE_LOST, FATE_OUTAGE, EventRecord, MessageRecord
+from agent.records import FATE_DELIVERED, FATE_LOST, FATE_OUTAGE, EventRecord
 from orchestrator.design import design
 from orchestrator.errors import ScenarioError
 from orchestrator.logread import Log
+
+from logrecords import content, records
 from orchestrator.network import (Delay, LinkSpec, Loss, Network, NetworkSpec, Outage, philox_block,
                                   read_network)
 from orchestrator.scenario import scenario_from_dict
@@ -42,22 +43,8 @@ def _run(sc, ds, rule: str, path: Path, transport: str = "inprocess"):
     return run(sc, ds, rule, make_swarm(transport, sc.n_agents), RunOptions(path=path, progress=False))
 
 
-def _records(path: Path) -> tuple[list[EventRecord], list[MessageRecord]]:
-    evs, msgs = [], []
-    for r in Log(path).typed_records():
-        if type(r) is EventRecord:
-            evs.append(r)
-        elif type(r) is MessageRecord:
-            msgs.append(r)
-    return evs, msgs
+_records, _content = records, content
 
-
-def _content(path: Path) -> list[tuple]:
-    """Every record of a log as (topic, log time, data), in file order."""
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as f:
-        return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
 
 
 # ---------------------------------------------------------------------------- the table

@@ -3,35 +3,21 @@ of small thresholds, and the two transports (its math alone: tests/test_predict_
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from agent.records import KIND_PUSH, EventRecord, MessageRecord
+from agent.records import KIND_PUSH
 from orchestrator import predloop
 from orchestrator.clock import Clock, to_ns
-from orchestrator.logread import Log
 from orchestrator.scenario import scenario_from_dict
 from orchestrator.simulation import RunOptions, build_configs, make_swarm, run
 from orchestrator.sweep import scenario_with
 
-
-def _records(path: Path) -> tuple[list[EventRecord], list[MessageRecord]]:
-    evs, msgs = [], []
-    for r in Log(path).typed_records():
-        if type(r) is EventRecord:
-            evs.append(r)
-        elif type(r) is MessageRecord:
-            msgs.append(r)
-    return evs, msgs
+from logrecords import content, records
 
 
-def _content(path: Path) -> list[tuple]:
-    from mcap.reader import make_reader
+_records, _content = records, content
 
-    with open(path, "rb") as f:
-        return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
 
 
 @pytest.fixture(scope="module")

@@ -61,6 +61,7 @@ import numpy as np
 from .. import triggering as trg
 from ..config import AgentConfig
 from ..dynamics import Propagator
+from .st_local import _powers as powers
 
 #: Default coarse scan step in seconds (rounded to the nearest power of two ns, capped at
 #: CAP / max(||A - GC||, ||Mxu||)).
@@ -126,20 +127,7 @@ Neighbours = Sequence[tuple[float, "Held | None"]]
 
 
 # ------------------------------------------------------------------ precomputed tables
-def _powers(P: np.ndarray, count: int) -> np.ndarray:
-    """[I, P, ..., P^count] as a (count + 1, r, r) array, by doubling."""
-    r = P.shape[0]
-    out = np.empty((count + 1, r, r))
-    out[0] = np.eye(r)
-    if count == 0:
-        return out
-    out[1] = P
-    have = 2
-    while have <= count:
-        take = min(have, count + 1 - have)
-        out[have:have + take] = out[:take] @ (out[have - 1] @ P)
-        have += take
-    return out
+_powers = powers   # [I, P, ..., P^count], by doubling (shared with st-local's search)
 
 
 @dataclass(frozen=True)
