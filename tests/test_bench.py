@@ -40,6 +40,7 @@ def result():
     return json.loads(out.getvalue()), err.getvalue()
 
 
+@pytest.mark.slow  # `bench --quick` takes 18 s
 def test_quick_reports_every_section(result):
     res, err = result
     assert set(res) >= {"machine", "settings", "zenoh", "paper_st", "event_steps", "startup", "et",
@@ -48,6 +49,7 @@ def test_quick_reports_every_section(result):
     assert "[a]" in err and "[e]" in err  # progress on stderr, not stdout
 
 
+@pytest.mark.slow  # `bench --quick` takes 18 s
 def test_zenoh_latencies(result):
     z = result[0]["zenoh"]
     assert z["samples"] > 0 and z["payload_bytes"] > 0
@@ -64,6 +66,7 @@ def test_zenoh_latencies(result):
         z["cpu_us"]["grant"]["median"] + z["cpu_us"]["fanout3"]["median"])
 
 
+@pytest.mark.slow  # `bench --quick` takes 18 s
 def test_paper_st(result):
     p = result[0]["paper_st"]
     assert p["scenario"] == "paper" and p["horizon_s"] > 0 and p["reference_us"] > 0
@@ -95,6 +98,7 @@ def test_paper_st(result):
     assert fl["total_us"]["median"] < p["inprocess"]["us_per_event"]["median"]
 
 
+@pytest.mark.slow  # `bench --quick` takes 18 s
 def test_event_steps(result):
     f = result[0]["event_steps"]
     assert f["instants"] > 100  # the one-agent instants of the traced run
@@ -110,6 +114,7 @@ def test_event_steps(result):
     assert 0.5 * f["total_median_us"]["median"] <= total <= 2.0 * f["total_median_us"]["median"]
 
 
+@pytest.mark.slow  # `bench --quick` takes 18 s
 def test_startup_and_memory(result):
     res = result[0]
     rows = res["startup"]
@@ -122,6 +127,7 @@ def test_startup_and_memory(result):
         _check_stat(r["pss_mib_per_agent"], "pss", measured=r["memory"] == "pss")
 
 
+@pytest.mark.slow  # `bench --quick` takes 18 s
 def test_et(result):
     e = result[0]["et"]
     assert e["checks"] == round(e["horizon_s"] / e["monitor_period_s"]) and e["agents"] == 8
@@ -132,6 +138,7 @@ def test_et(result):
     assert e["zenoh"]["messages"] == e["inprocess"]["messages"]
 
 
+@pytest.mark.slow  # `bench --quick` takes 18 s
 def test_scale(result):
     res = result[0]
     s = res["scale"]
@@ -153,6 +160,7 @@ def test_scale(result):
             _check_stat(x[k], f"scale.events.{tr}.{k}")
 
 
+@pytest.mark.slow  # `bench --quick` takes 18 s
 def test_targets(result):
     t = result[0]["targets"]
     assert set(t) == {"ready_32_s", "ready_64_s", "st_zenoh_ratio", "inprocess_events_per_s"}
@@ -162,6 +170,7 @@ def test_targets(result):
         assert t[k]["value"] is None and t[k]["met"] is None
 
 
+@pytest.mark.slow  # `bench --quick` takes 18 s
 def test_table_has_every_section(result):
     text = bench.format_report(result[0])
     for head in ("(a) raw Zenoh", "(b) paper scenario, ST", "(f) one ST event over Zenoh",

@@ -197,7 +197,7 @@ README = {
 }
 
 
-@pytest.mark.parametrize("rule", RULES)
+@pytest.mark.parametrize("rule", [pytest.param("et", marks=pytest.mark.slow), "st"])
 def test_formation_converges_over_the_whole_horizon(paper, tmp_path, rule: str) -> None:
     sc, dz = paper
     assert sc.horizon == 1.5

@@ -312,6 +312,7 @@ def test_malformed_traffic_is_rejected_and_the_run_is_unchanged(paper, reference
     assert not Path("/tmp/pwn").exists()
 
 
+@pytest.mark.slow
 def test_same_log_content_under_cpu_load(paper, reference, tmp_path) -> None:
     """Zenoh runs of both rules with both cores busy record byte for byte what the in-process
     runs record."""

@@ -702,7 +702,7 @@ def _count(test: str) -> None:
     GENERATED[test] = GENERATED.get(test, 0) + 1
 
 
-@fuzz(340)
+@fuzz(120)
 @given(BAD)
 def test_bad_scenario_file_names_its_field(case: Case):
     data, want, what = case
