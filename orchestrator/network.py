@@ -317,6 +317,24 @@ def _selector(p: Problems, where: str, t: dict, key_pair: str, n_agents: int | N
     return _agents(p, f"{where}agent", t["agent"], n_agents, pair=False)
 
 
+def _entries(p: Problems, t: dict, key: str, expected: str, allowed: tuple[str, ...],
+             allowed_text: str) -> list[tuple[str, dict]]:
+    """The tables of the list ``network.<key>``, each with its field prefix; every unknown key
+    of one, and a value that is not such a list, is a problem."""
+    entries = t.get(key, [])
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        p.add(f"network.{key}", entries, expected)
+        return []
+    out = []
+    for k, e in enumerate(entries):
+        where = f"network.{key}[{k}]."
+        for name in e:
+            if name not in allowed:
+                p.add(f"{where}{name}", e[name], f"unknown key; {allowed_text}")
+        out.append((where, e))
+    return out
+
+
 def read_network(p: Problems, t: object, default_seed: int | None, n_agents: int | None,
                  horizon: float | None = None) -> NetworkSpec | None:
     """The ``[network]`` table, or None when the scenario has none."""
@@ -330,16 +348,9 @@ def read_network(p: Problems, t: object, default_seed: int | None, n_agents: int
             p.add(f"network.{k}", t[k], f"unknown key; expected one of {', '.join(NETWORK_KEYS)}")
     base = _read_link_fields(p, "network.", t)
     links = []
-    entries = t.get("link", [])
-    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
-        p.add("network.link", entries, "expected [[network.link]] tables")
-        entries = []
-    for k, e in enumerate(entries):
-        where = f"network.link[{k}]."
-        for key in e:
-            if key not in (*_LINK_KEYS, "between", "agent"):
-                p.add(f"{where}{key}", e[key], f"unknown key; expected between or agent, and "
-                                               f"{', '.join(_LINK_KEYS)}")
+    for where, e in _entries(p, t, "link", "expected [[network.link]] tables",
+                             (*_LINK_KEYS, "between", "agent"),
+                             f"expected between or agent, and {', '.join(_LINK_KEYS)}"):
         agents = _selector(p, where, e, "between", n_agents)
         fields_ = _read_link_fields(p, where, e)
         if not fields_ and not any(k in e for k in _LINK_KEYS):
@@ -347,19 +358,12 @@ def read_network(p: Problems, t: object, default_seed: int | None, n_agents: int
         if agents is not None:
             links.append((agents, fields_))
     outages = []
-    ol = t.get("outages", [])
-    if not isinstance(ol, list) or not all(isinstance(o, dict) for o in ol):
-        p.add("network.outages", ol, "expected a list of {link = [i, j] | agent = i, from, to}")
-        ol = []
-    for k, o in enumerate(ol):
-        where = f"network.outages[{k}]."
-        for key in o:
-            if key not in ("link", "agent", "from", "to"):
-                p.add(f"{where}{key}", o[key], "unknown key; expected link or agent, from, to")
+    for where, o in _entries(p, t, "outages", "expected a list of {link = [i, j] | agent = i, from, to}",
+                             ("link", "agent", "from", "to"), "expected link or agent, from, to"):
         agents = _selector(p, where, o, "link", n_agents)
         t0 = _seconds(p, f"{where}from", o.get("from")) if "from" in o else None
         t1 = _seconds(p, f"{where}to", o.get("to")) if "to" in o else None
-        for key, val in (("from", t0), ("to", t1)):
+        for key in ("from", "to"):
             if key not in o:
                 p.add(f"{where}{key}", None, "missing; an outage needs from and to (seconds)")
         if t0 is not None and t1 is not None and t1 <= t0:

@@ -19,6 +19,8 @@ from orchestrator import logread, simulation, swarm
 from orchestrator.errors import RunError
 from orchestrator.simulation import RunOptions, ZenohOptions
 
+from procs import alive, children
+
 ROOT = Path(__file__).resolve().parent.parent
 #: The horizon of the short runs compared with an in-process run: ST has 996 events by 5 ms (the
 #: observer transient), ET 500 checks by 50 ms (5 windows; agents busy for a second over Zenoh).
@@ -50,20 +52,6 @@ def typed(path: Path, channel: str, n: int = 8) -> list:
     return list(logread.open_log(path).typed_records(agent_topics(n, [channel])))
 
 
-def children(pid: int) -> list[int]:
-    """Direct children of ``pid`` (from /proc)."""
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                stat = Path(f"/proc/{d}/stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d))
-    return out
-
-
 def descendants(pid: int) -> list[int]:
     """Children, grandchildren, ... of ``pid`` (agents are forks of the launcher, a child)."""
     out, todo = [], [pid]
@@ -72,14 +60,6 @@ def descendants(pid: int) -> list[int]:
         out += kids
         todo += kids
     return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def wait_gone(pids: list[int], limit: float) -> float:

@@ -31,6 +31,8 @@ from orchestrator import hosts, logread, simulation
 from orchestrator.errors import ScenarioError
 from orchestrator.simulation import RunOptions
 
+from procs import alive, children
+
 ROOT = Path(__file__).resolve().parent.parent
 #: The paper scenario's horizon for the runs compared with an in-process run (1224 ST events).
 HORIZON = 0.02
@@ -44,27 +46,6 @@ END_WITHIN_S = 2.0
 # --------------------------------------------------------------------------- helpers
 def _run(cmd: list[str], check: bool = True) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, check=check)
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
-def children(pid: int) -> list[int]:
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                ppid = int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            if ppid == pid and alive(int(d)):
-                out.append(int(d))
-    return out
 
 
 def agents_of(pid: int) -> list[int]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import _thread
 import json
-import os
 import random
 import re
 import shutil
@@ -31,6 +30,8 @@ from agent.records import NS, EventRecord, MessageRecord
 from orchestrator import cli, logread, plot, simulation
 from orchestrator.errors import LogError, RunError
 from orchestrator.recorder import FLUSH_S, Recorder
+
+from procs import children
 
 ROOT = Path(__file__).resolve().parent.parent
 N = 8
@@ -418,19 +419,6 @@ def test_an_interrupt_while_recording_leaves_an_intact_log(tmp_path):
     assert n in (k, k + 1) and n > 10_000   # the one interrupted may have gone in whole
 
 
-def _descendants(pid: int) -> list[int]:
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                stat = Path(f"/proc/{d}/stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d))
-    return out
-
-
 def test_sigkilled_run_is_read_up_to_its_last_chunk(tmp_path, capsys):
     """`run` SIGKILLed after ~2.5 s of wall time (a 3 s horizon: it would run for ~10 s): the
     file has the rule and every chunk up to about a second before the kill; `count` gives the
@@ -447,7 +435,7 @@ def test_sigkilled_run_is_read_up_to_its_last_chunk(tmp_path, capsys):
         # at least one flush after the first records, and ~2.5 s from the start
         time.sleep(max(2.5 - (opened - t0), FLUSH_S + 0.5))
         assert proc.poll() is None, proc.stderr.read()
-        assert _descendants(proc.pid) == []          # in-process: no child to leave behind
+        assert children(proc.pid) == []          # in-process: no child to leave behind
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
     finally:
