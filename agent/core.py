@@ -448,11 +448,9 @@ class AgentCore:
         assert self._check is not None and self._check[0] == t_ns
         _, xt, E, z_i = self._check
         zs = []
-        ages = []
         for j in self.neighbour_ids:
             s = t_ns if times is None else times.get(j, -1)
             if s < 0:
-                ages.append((j, -1))
                 continue
             if j not in received:
                 raise NeighbourError(f"agent {self.id}: no estimate from neighbour {j} at t = {s} ns", j)
@@ -461,7 +459,6 @@ class AgentCore:
                 raise WireError(f"agent {self.id}: estimate from {m.sender} at {m.t_ns} ns; "
                                 f"expected agent {j} at {s} ns with {self.cfg.n} components")
             zs.append((self.weights[j], self._z_of(j, s, m.x_hat)))
-            ages.append((j, t_ns - s))
         p = trg.combined_measurement(z_i, zs)
         eps = self.cfg.C @ E
         if not self.started:
@@ -474,8 +471,9 @@ class AgentCore:
                 return
             ev = dataclasses.replace(self._resample(t_ns, xt, E, p, eps, v.condition),
                                      details=finite_or_minus_one(v.details))
-        if times is not None:
-            ev = dataclasses.replace(ev, t_sample_ns=t_ns, ages_ns=tuple(ages))
+        if times is not None:  # the age of each value used, only for a check that fired
+            ages = tuple((j, t_ns - times[j] if j in times else -1) for j in self.neighbour_ids)
+            ev = dataclasses.replace(ev, t_sample_ns=t_ns, ages_ns=ages)
         self.events.append(ev)
         self._check = None
 
