@@ -43,20 +43,9 @@ class _Round:
     done: bool = False
 
 
-def _report(run: str, i: int, messages: list[MessageRecord], rep: wire.Report | None = None) -> wire.Report:
-    """Agent i's report with ``messages`` (the orchestrator's records of its sends) added."""
-    if rep is None:
-        return wire.Report(run, i, None, -1, -1, [], [m.to_wire() for m in messages], [])
-    return wire.Report(rep.run, rep.agent, None, -1, rep.next_ns, rep.events,
-                       [m.to_wire() for m in messages] + rep.messages, rep.telemetry)
-
-
-def _merge(into: dict[int, wire.Report], extra: dict[int, wire.Report]) -> None:
-    for i, r in extra.items():
-        a = into.get(i)
-        into[i] = r if a is None else wire.Report(a.run, i, None, -1, r.next_ns if r.next_ns >= 0 else a.next_ns,
-                                                  a.events + r.events, a.messages + r.messages,
-                                                  a.telemetry + r.telemetry)
+def _report(run: str, i: int, messages: list[MessageRecord]) -> wire.Report:
+    """A report of agent i holding ``messages``: the orchestrator's records of its sends."""
+    return wire.Report(run, i, None, -1, -1, [], [m.to_wire() for m in messages], [])
 
 
 def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net: Network,
@@ -143,7 +132,7 @@ def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net
                                    f"instant", agent=i)
                 del rounds[i]
                 clock.schedule(nxt, ("sample", i), P_SAMPLE)
-            _merge(out, reps)
+            out = reps
         if out:
             absorb(out)
 
