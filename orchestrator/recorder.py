@@ -30,6 +30,8 @@ What a reader can check, and what a hard kill loses:
 from __future__ import annotations
 
 import collections
+import dataclasses
+import heapq
 import json
 import threading
 import time
@@ -151,11 +153,20 @@ class Recorder:
     middle of a chunk. The writer thread closes a chunk and flushes the file every `FLUSH_S`
     seconds of wall time (and at `CHUNK_SIZE`); `finish` waits for it to write everything and
     the summary, even when an interrupt comes meanwhile (then raised once the log is finished).
-    Records may come from several threads (each record goes in whole or not at all)."""
+    Records may come from several threads (each record goes in whole or not at all).
+
+    ``ordered``: records are held until `release` says that none earlier can come, then written
+    in log-time order, ties broken by channel, then by ``src`` (the agent whose report carried the
+    record and its index there), so the file order is a function of the records alone, not of the
+    order in which a run produced them (parallel grants produce the same file as sequential ones).
+    Whatever is held is written by `error` and `finish`."""
 
     def __init__(self, path: str | Path, n_agents: int, metadata: dict[str, Any],
-                 tee: Tee | None = None) -> None:
+                 tee: Tee | None = None, ordered: bool = False) -> None:
         self.path = Path(path)
+        self._ordered = ordered
+        self._held: list[tuple[int, int, int, int, bytes]] = []   # (t_ns, cid, agent, index, data)
+        self._last_t = 0                  # the latest log time written
         self._tee = tee
         self._topic_of: dict[int, str] = {}
         self._last_error: str | None = None
@@ -200,9 +211,24 @@ class Recorder:
         """A metadata record ``name`` holding ``{"json": <value as JSON>, "crc32": <checksum>}``."""
         self._q.append((None, name, _json(value)))
 
-    def _put(self, cid: int, t_ns: int, data: bytes) -> None:
+    def _put(self, cid: int, t_ns: int, data: bytes, src: tuple[int, int] = (0, 0)) -> None:
+        if self._ordered:
+            heapq.heappush(self._held, (t_ns, cid, src[0], src[1], data))
+        else:
+            self._write(cid, t_ns, data)
+
+    def release(self, upto_ns: int | None = None) -> None:
+        """Write, in order, the held records with log time before ``upto_ns`` (None: all)."""
+        held = self._held
+        while held and (upto_ns is None or held[0][0] < upto_ns):
+            t, cid, _, _, data = heapq.heappop(held)
+            self._write(cid, t, data)
+
+    def _write(self, cid: int, t_ns: int, data: bytes) -> None:
         if self._failed is not None:
             raise self._failed
+        if t_ns > self._last_t:
+            self._last_t = t_ns
         q = self._q
         q.append((cid, t_ns, data))
         if len(q) > QUEUE_MAX:  # the writer is behind: wait for it (an interrupt may come here)
@@ -245,11 +271,11 @@ class Recorder:
             with self._cv:
                 self._cv.notify_all()
 
-    def message(self, m: MessageRecord) -> None:
-        self._put(self._msg[m.sender], m.t_ns, m.json_bytes())
+    def message(self, m: MessageRecord, src: tuple[int, int] = (0, 0)) -> None:
+        self._put(self._msg[m.sender], m.t_ns, m.json_bytes(), src)
 
-    def event(self, ev: EventRecord) -> None:
-        self._put(self._evt[ev.agent], ev.t_ns, dumps(ev.to_json()))
+    def event(self, ev: EventRecord, src: tuple[int, int] = (0, 0)) -> None:
+        self._put(self._evt[ev.agent], ev.t_ns, dumps(ev.to_json()), src)
 
     def state(self, st: StateRecord) -> None:
         self._put(self._st[st.agent], st.t_ns, dumps(st.to_json()))
@@ -258,8 +284,13 @@ class Recorder:
         self._put(self._chan[TOPIC_FORMATION], f.t_ns, dumps(f.to_json()))
 
     def error(self, e: ErrorRecord) -> None:
+        """The error record, after everything held: a run's error comes last, also in log time
+        (parallel grants may have run some agents past the instant the run failed at)."""
         self._last_error = e.message
-        self._put(self._chan[TOPIC_ERROR], e.t_ns, dumps(e.to_json()))
+        self.release()
+        if e.t_ns < self._last_t:
+            e = dataclasses.replace(e, t_ns=self._last_t)
+        self._write(self._chan[TOPIC_ERROR], e.t_ns, dumps(e.to_json()))
 
     def finish(self, final_metadata: dict[str, Any] | None = None) -> None:
         """Write the closing metadata and the summary (channel statistics, indexes), close the file.
@@ -269,6 +300,8 @@ class Recorder:
         An interrupt (KeyboardInterrupt, SIGTERM) while the writer finishes is raised after."""
         if self.finished:
             return
+        if self._failed is None:
+            self.release()
         final = dict(final_metadata or {})
         info = final.get("run_info")
         if isinstance(info, dict) and self._last_error is not None and "error" not in info:

@@ -84,6 +84,10 @@ def run_summary(result: Any) -> str:
              f"observed minimum inter-event time {_fmt_s(result.min_inter_event_s)}; "
              f"wall time {result.wall_time_s:.2f} s; events {result.total_triggers}, "
              f"messages {result.total_messages}"]
+    g = getattr(result, "grants", None)
+    if g and g.get("rounds"):
+        lines[-1] += (f"; {g['order']} grants: {g['rounds']} rounds, "
+                      f"{(result.total_triggers + len(result.agents)) / g['rounds']:.2f} events per round")
     return "\n".join(lines)
 
 

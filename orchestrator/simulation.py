@@ -1,8 +1,9 @@
 """One run of one rule on one scenario, over a swarm, recorded to MCAP.
 
 The virtual clock (`orchestrator.clock.Clock`) orders what is due. Scheduled rules
-(self-triggered): each agent's next instant is an item of the clock; all agents due at the same
-instant first sample, then schedule (docs/paper.md, "Same instant"). Monitored rules
+(self-triggered): each agent's next instant is granted by `orchestrator.grants`, in conservative
+parallel rounds or one instant at a time; all agents due at the same instant first sample, then
+schedule (docs/paper.md, "Same instant"). Monitored rules
 (event-triggered): windows of monitoring checks, each window an item of the clock, run by the
 agents on their own. Nothing here reads wall-clock time except to report how long the run took.
 """
@@ -26,6 +27,7 @@ from agent.records import (NS, ErrorRecord, EventRecord, FormationRecord, Messag
                            StateRecord)
 
 from . import netloop, predloop
+from .grants import parallel_loop, sequential_loop
 from .clock import Clock, to_ns
 from .network import Network
 from .errors import RunDiverged, RunError
@@ -78,7 +80,9 @@ class RunOptions:
     ``path``: the MCAP file (default: `log_path` in ``out_dir``); ``progress``: on stderr, a
     bar on a terminal, else a line per 10 % of virtual time (default; False: none); ``on_start``: called with the swarm once
     every agent is up (tests use it to disturb a run); ``live``: serve the run's channels over
-    the Foxglove WebSocket protocol on this port of 127.0.0.1 while it runs (0: a free port).
+    the Foxglove WebSocket protocol on this port of 127.0.0.1 while it runs (0: a free port);
+    ``sequential``: grant a scheduled rule's instants one at a time, in time order, instead of
+    in conservative parallel rounds (`orchestrator.grants`); the log is the same either way.
     """
 
     path: str | Path | None = None
@@ -86,6 +90,7 @@ class RunOptions:
     progress: bool | None = None
     on_start: Callable[[Swarm], None] | None = None
     live: int | None = None
+    sequential: bool = False
 
 
 @dataclass(frozen=True)
@@ -123,6 +128,7 @@ class RunResult:
     wall_time_s: float
     horizon: float
     diverged: dict | None = None    # {"t": s, "D": value or None} when the formation diverged
+    grants: dict | None = None      # how instants were granted: {"order": ..., "rounds": ...}
 
     @property
     def conditions(self) -> tuple[str, ...]:
@@ -165,30 +171,43 @@ class _Books:
     it (p_i needs the neighbours' z there).
     """
 
-    def __init__(self, rec: Recorder, tally: Tally, nbrs: dict[int, tuple[tuple[int, float], ...]]) -> None:
+    def __init__(self, rec: Recorder, tally: Tally, nbrs: dict[int, tuple[tuple[int, float], ...]],
+                 record_ns: int) -> None:
         self.rec = rec
         self.tally = tally
         self.nbrs = nbrs
         self.n = len(nbrs)
+        self.record_ns = record_ns
         self.pending: dict[int, dict[int, Sample]] = {}
+        self.next_row = 0                 # the first grid instant not written yet
+        self.index = dict.fromkeys(nbrs, 0)   # records carried by each agent's reports so far
         self.bound: float | None = None   # D beyond which the run has diverged (set at t = 0)
 
     def __call__(self, reports: dict[int, wire.Report]) -> None:
         rec, tally = self.rec, self.tally
         for i in sorted(reports):
             r = reports[i]
+            k = self.index[i]
             for v in r.events:
                 ev = EventRecord.from_wire(i, v)
                 tally.event(ev)
-                rec.event(ev)
+                rec.event(ev, (i, k))
+                k += 1
             for v in r.messages:
                 m = MessageRecord.from_wire(v)
                 tally.message(m)
-                rec.message(m)
+                rec.message(m, (i, k))
+                k += 1
+            self.index[i] = k
             for v in r.telemetry:
                 s = Sample.from_wire(v)
                 self.pending.setdefault(s.t_ns, {})[i] = s
         self._flush()
+
+    def release(self, upto_ns: int) -> None:
+        """No record before ``upto_ns`` is to come from the agents: write what is held before
+        it, and before the first grid row still missing a sample (its records come later)."""
+        self.rec.release(min(upto_ns, self.next_row))
 
     def _flush(self) -> None:
         for g in sorted(self.pending):
@@ -196,6 +215,7 @@ class _Books:
             if len(row) < self.n:
                 break
             del self.pending[g]
+            self.next_row = g + self.record_ns
             Z = np.array([row[i].z for i in range(1, self.n + 1)])
             for i in range(1, self.n + 1):
                 s = row[i]
@@ -240,20 +260,27 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         rec = Recorder(path, scenario.n_agents, {
             "scenario": scenario.to_dict(), "design": design.to_dict(),
             "run": {"rule": rule, "mode": rule_cls.mode, "conditions": list(conditions)},
-        }, tee=live)
+        }, tee=live, ordered=True)
     except BaseException:
         if live is not None:
             live.close()
         raise
     tally = Tally(scenario.n_agents, conditions)
     nbrs = {i: tuple(scenario.graph.neighbours(i)) for i in range(1, scenario.n_agents + 1)}
-    books = _Books(rec, tally, nbrs)
+    books = _Books(rec, tally, nbrs, to_ns(scenario.record_period))
     horizon_ns = to_ns(scenario.horizon)
     progress = options.progress is not False  # None: a bar on a terminal, else a line per 10 %
     bar = Progress(scenario.horizon, f"{rule} ({swarm.transport})") if progress else None
-    clock = Clock(horizon_ns, (lambda t: bar.update_to(t / NS)) if bar is not None else None)
     # Over Zenoh the orchestrator mostly waits for agents: record on a second thread meanwhile.
     absorb = _Absorber(books, threaded=swarm.transport == "zenoh")
+
+    def advanced(t: int) -> None:  # every loop has absorbed all it made before the clock moved on
+        absorb.release(t)
+        if bar is not None:
+            bar.update_to(t / NS)
+
+    clock = Clock(horizon_ns, advanced)
+    grants = {"order": "sequential", "rounds": None}
     wall0 = time.perf_counter()
     error: BaseException | None = None
     diverged: RunDiverged | None = None
@@ -273,8 +300,11 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
             else:
                 netloop.monitored_loop(swarm, clock, nbrs, to_ns(scenario.monitor_period), WINDOW_S,
                                        absorb, Network(net), scenario.n)
+        elif rule_cls.mode == "scheduled" and options.sequential:
+            grants["rounds"] = sequential_loop(swarm, clock, nbrs, absorb)
         elif rule_cls.mode == "scheduled":
-            _scheduled_loop(swarm, clock, nbrs, absorb)
+            grants = {"order": "parallel",
+                      "rounds": parallel_loop(swarm, clock, nbrs, absorb)}
         else:
             _monitored_loop(swarm, clock, sorted(nbrs), to_ns(scenario.monitor_period), absorb)
         absorb(swarm.command({i: wire.Finish(swarm.run, horizon_ns).encode() for i in nbrs}, "Finish"))
@@ -307,8 +337,9 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
             div = None if diverged is None else {"t": diverged.t, "D": finite_or_none(diverged.D)}
             result = RunResult(rule=rule, transport=swarm.transport, path=path, run_id=swarm.run,
                                tallies=tally.result(rule, scenario.horizon), wall_time_s=wall,
-                               horizon=scenario.horizon, diverged=div)
+                               horizon=scenario.horizon, diverged=div, grants=grants)
             info = {"run_id": swarm.run, "transport": swarm.transport, "wall_time_s": wall,
+                    "grants": grants,
                     "completed": error is None and diverged is None,
                     "virtual_time_reached_s": clock.now / NS}
             if div is not None:
@@ -320,11 +351,13 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
 
 
 class _Absorber:
-    """Hands the agents' reports to ``record``, on a second thread when ``threaded`` (FIFO, so
-    the log is the same either way). `drain` waits until everything handed over is recorded."""
+    """Hands the agents' reports to ``books``, on a second thread when ``threaded`` (FIFO, so
+    the log is the same either way). `drain` waits until everything handed over is recorded;
+    `release` passes on, in turn, that no record before an instant is to come."""
 
-    def __init__(self, record: Callable[[dict], None], threaded: bool) -> None:
-        self._record = record
+    def __init__(self, books: _Books, threaded: bool) -> None:
+        self._books = books
+        self._record = self._apply
         self._error: BaseException | None = None
         self._q: queue.SimpleQueue | None = None
         self._thread: threading.Thread | None = None
@@ -336,6 +369,15 @@ class _Absorber:
             self._lock = threading.Lock()
             self._thread = threading.Thread(target=self._work, name="recorder", daemon=True)
             self._thread.start()
+
+    def _apply(self, item: dict | int) -> None:
+        if isinstance(item, int):
+            self._books.release(item)
+        else:
+            self._books(item)
+
+    def release(self, upto_ns: int) -> None:
+        self(upto_ns)  # type: ignore[arg-type]
 
     def __call__(self, reports: dict) -> None:
         if self._error is not None:
@@ -373,33 +415,6 @@ class _Absorber:
                 self._q = None
         if reraise and self._error is not None:
             raise self._error
-
-
-def _scheduled_loop(swarm: Swarm, clock: Clock, nbrs: dict[int, tuple[tuple[int, float], ...]],
-                    absorb: Callable) -> None:
-    """Grant each agent its instants in (time, agent id) order; same instant: sample, then schedule."""
-    for i in sorted(nbrs):
-        clock.schedule(0, i)
-    while clock.pending():
-        t, due = clock.pop_due()
-        batch = sorted(due)
-        cot = {i: [j for j, _ in nbrs[i] if j in due] for i in batch}
-        reports = swarm.command({i: wire.Grant(swarm.run, t, cot[i]).encode() for i in batch},
-                                f"Grant at t = {t} ns")
-        second = {i: wire.Schedule(swarm.run, t, cot[i]).encode() for i in batch if cot[i]}
-        if second:
-            later = swarm.command(second, f"Schedule at t = {t} ns")
-            for i, r in later.items():  # each agent's two reports, in order
-                a = reports[i]
-                reports[i] = wire.Report(a.run, a.agent, None, -1, r.next_ns, a.events + r.events,
-                                         a.messages + r.messages, a.telemetry + r.telemetry)
-        absorb(reports)
-        for i in batch:
-            nxt = reports[i].next_ns
-            if nxt <= t:
-                raise RunError(f"agent {i} asked for t = {nxt} ns at t = {t} ns; expected a later "
-                               f"instant", agent=i)
-            clock.schedule(nxt, i)
 
 
 def _monitored_loop(swarm: Swarm, clock: Clock, agents: list[int], period_ns: int,

@@ -40,6 +40,10 @@ def add_parser(sub) -> None:
     r.add_argument("--overwrite", action="store_true",
                    help="replace logs of an earlier run with the same scenario name, rule and "
                         "seed (default: refuse, exit 2, naming the file)")
+    r.add_argument("--sequential", action="store_true",
+                   help="grant self-triggered instants one at a time, in time order (default: "
+                        "conservative parallel rounds of agents whose events cannot affect one "
+                        "another; the same log, fewer hand-offs)")
     r.add_argument("--monitor-period", type=float, default=None, dest="monitor_period",
                    help="ET monitoring period in s (default 1e-4)")
     net = r.add_argument_group("network between the agents (the scenario's [network] table, "
@@ -190,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
     zopts = simulation.ZenohOptions(connect=args.connect, listen=args.listen, launcher=args.launch,
                                     timeout=args.timeout, start_timeout=start_timeout)
     opts = simulation.RunOptions(out_dir=args.out, progress=False if args.no_progress else None,
-                                 live=args.live)
+                                 live=args.live, sequential=args.sequential)
     results = []
     for r in rules:
         swarm = simulation.make_swarm(args.transport, sc.n_agents, args.run_id, zopts)

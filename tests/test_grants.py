@@ -1,0 +1,129 @@
+"""Conservative parallel grants: which agents a round grants, and that the log is the sequential
+order's, record for record and in the same file order, over both transports.
+
+The in-process runs are compared as whole files (every record, its log time and its place in the
+file); the Zenoh runs in parallel against the in-process sequential ones (the two orders and the
+two transports at once). File order is log-time order for every loop, also ET's windows and
+the loops under a network.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from orchestrator import simulation
+from orchestrator.bench.runs import ring_scenario
+from orchestrator.design import design
+from orchestrator.grants import parallel_batch
+from logrecords import records
+
+
+def file_order(path: Path) -> list[tuple[str, int, bytes]]:
+    """Every record as (topic, log time, data), in the order of the file."""
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.data)
+                for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def run(sc, dz, path: Path, *, transport: str = "inprocess", sequential: bool = False,
+        rule: str = "st") -> simulation.RunResult:
+    return simulation.run(sc, dz, rule, simulation.make_swarm(transport, sc.n_agents),
+                          simulation.RunOptions(path=path, progress=False, sequential=sequential))
+
+
+# ---------------------------------------------------------------------- which agents a round grants
+PATH3 = {1: (2,), 2: (1, 3), 3: (2,)}          # 1 - 2 - 3
+RING4 = {1: (2, 4), 2: (1, 3), 3: (2, 4), 4: (3, 1)}
+
+
+@pytest.mark.parametrize("pending, adj, expected", [
+    ({1: 5, 2: 7, 3: 5}, PATH3, [1, 3]),        # both ends before the middle: together
+    ({1: 5, 2: 5, 3: 9}, PATH3, [1, 2]),        # same-instant neighbours: one round, no 3
+    ({1: 5, 2: 5, 3: 4}, PATH3, [3]),           # 2 waits for 3; 1 waits for 2, due with it
+    ({1: 3, 2: 3, 3: 3}, PATH3, [1, 2, 3]),     # all at one instant, as sequentially
+    ({1: 1, 2: 2, 3: 1, 4: 2}, RING4, [1, 3]),  # opposite corners of the ring
+    ({1: 1, 2: 1, 3: 1, 4: 0}, RING4, [4]),     # 1 and 3 wait for 4; 2, due with them, waits too
+])
+def test_a_round_grants_agents_no_neighbour_of_which_comes_first(pending, adj, expected) -> None:
+    assert parallel_batch(pending, adj, 100) == expected
+
+
+def test_a_round_leaves_out_instants_at_or_past_the_horizon_and_stops_when_none_is_left() -> None:
+    assert parallel_batch({1: 100, 2: 7, 3: 100}, PATH3, 100) == [2]
+    assert parallel_batch({1: 100, 2: 101, 3: 100}, PATH3, 100) == []
+
+
+def test_every_round_has_the_earliest_instants_and_no_two_neighbours_at_different_ones() -> None:
+    import random
+
+    rng = random.Random(7)
+    ring = {i: ((i - 2) % 12 + 1, i % 12 + 1) for i in range(1, 13)}
+    for _ in range(500):
+        pending = {i: rng.randrange(4) for i in ring}
+        batch = parallel_batch(pending, ring, 100)
+        first = min(pending.values())
+        assert {i for i, t in pending.items() if t == first} <= set(batch)
+        for i in batch:
+            assert all(pending[j] >= pending[i] for j in ring[i])
+            assert all(j in batch for j in ring[i] if pending[j] == pending[i])
+
+
+# ---------------------------------------------------------------------- the same log
+@pytest.fixture(scope="module")
+def ring32():
+    sc = ring_scenario(32, 5e-6)
+    return sc, design(sc)
+
+
+@pytest.fixture(scope="module")
+def sequential_logs(paper, ring32, tmp_path_factory) -> dict[str, tuple[Path, simulation.RunResult]]:
+    out = tmp_path_factory.mktemp("grants")
+    sc, dz = paper
+    cases = {"paper": (sc.with_overrides(horizon=0.02), dz), "ring32": ring32}
+    return {name: (out / f"{name}_seq.mcap", run(s, d, out / f"{name}_seq.mcap", sequential=True))
+            for name, (s, d) in cases.items()}
+
+
+@pytest.mark.parametrize("name, events_per_round", [("paper", 1.3), ("ring32", 5.0)])
+def test_parallel_rounds_write_the_sequential_log_in_fewer_rounds(
+        paper, ring32, sequential_logs, tmp_path, name: str, events_per_round: float) -> None:
+    sc, dz = (paper[0].with_overrides(horizon=0.02), paper[1]) if name == "paper" else ring32
+    seq_path, seq = sequential_logs[name]
+    par = run(sc, dz, tmp_path / "par.mcap")
+    assert seq.grants["order"] == "sequential" and par.grants["order"] == "parallel"
+    events = par.total_triggers + sc.n_agents
+    assert events > 400
+    # sequentially, a round per instant at which some agent has an event
+    assert seq.grants["rounds"] == len({e.t_ns for e in records(seq_path)[0]})
+    assert events / par.grants["rounds"] > events_per_round
+    a, b = file_order(seq_path), file_order(tmp_path / "par.mcap")
+    assert a == b                                 # every record, log time and place in the file
+    assert [r[1] for r in a] == sorted(r[1] for r in a)
+    assert par.tallies == seq.tallies
+
+
+@pytest.mark.parametrize("name", ["paper", "ring32"])
+def test_parallel_rounds_over_zenoh_write_the_sequential_log(paper, ring32, sequential_logs,
+                                                            tmp_path, name: str) -> None:
+    sc, dz = (paper[0].with_overrides(horizon=0.02), paper[1]) if name == "paper" else ring32
+    seq_path, seq = sequential_logs[name]
+    par = run(sc, dz, tmp_path / "par.mcap", transport="zenoh")
+    assert par.grants["order"] == "parallel" and par.grants["rounds"] < seq.grants["rounds"]
+    assert file_order(seq_path) == file_order(tmp_path / "par.mcap")
+
+
+def test_every_log_is_in_log_time_order(paper, tmp_path) -> None:
+    """ET windows hand over 10 ms of checks at a time, agent by agent; the network loops record
+    a query's fate at its sending: the file is in log-time order all the same."""
+    sc, dz = paper
+    short = sc.with_overrides(horizon=0.015)
+    netted = short.with_network({"delay": 1e-3, "loss": 0.1})
+    for k, (s, rule) in enumerate([(short, "et"), (netted, "st"), (netted, "et"), (short, "predict")]):
+        path = tmp_path / f"{k}.mcap"
+        run(s, dz, path, rule=rule)
+        times = [r[1] for r in file_order(path)]
+        assert len(times) > 250
+        assert times == sorted(times), (rule, k)
