@@ -15,6 +15,8 @@ dict keyed by section:
 - ``startup`` (c), `.startup`: time until N agents are ready, and memory per agent.
 - ``et`` (d), `.et`: the ET baseline's cost per monitoring check.
 - ``scale`` (e), `.scale`: ST wall time against N.
+- ``grants`` (g), `.grants`: sequential against parallel grants in the same repeats (paper and
+  ring64 over Zenoh), the CPU floor, and a projection to k cores.
 - ``targets``, `.report`: the figures against their targets; `.report` also makes the table.
 
 Shared pieces: `.common` (settings, statistics, the run context), `.runs` (a measured simulation
@@ -32,7 +34,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from . import et, event_steps, paper_st, scale, startup, zenoh_ref
+from . import et, event_steps, grants, paper_st, scale, startup, zenoh_ref
 from .common import PAYLOAD_BYTES, BenchError, Context, settings, stat
 from .common import progress as print_progress
 from .floors import inprocess_floor
@@ -58,6 +60,7 @@ def run_bench(cfg: dict[str, Any],
         out["startup"] = startup.measure(ctx)
         out["et"] = et.measure(ctx)
         out["scale"] = scale.measure(ctx, against_events)
+        out["grants"] = grants.measure(ctx)
     out["targets"] = targets(out)
     out["elapsed_s"] = time.perf_counter() - t_start
     out["machine"]["loadavg_end"] = loadavg()

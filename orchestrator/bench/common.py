@@ -55,6 +55,7 @@ def settings(*, repeat: int = 1, quick: bool = False, sizes: list[int] | None = 
         "paper_short_horizon_s": 0.001 if quick else 0.02,
         "et_horizon_s": 0.005 if quick else 0.02,
         "scale_horizon_s": 5e-5 if quick else 2e-5,
+        "grants_ring_horizon_s": 5e-6 if quick else 1e-4,
         "scale_zenoh_sizes": scale_zenoh,
         "scale_inprocess_sizes": scale_inprocess,
         "exec_reference_size": sizes[0],

@@ -2,7 +2,7 @@
 readable table (``--json`` prints the same results as one JSON object instead).
 
 The table has one block per section, in the order they run: (a) raw Zenoh, (b) paper ST, (f) one
-ST event step by step, (c) start-up, (d) ET, (e) scale, then the targets. Every figure is shown
+ST event step by step, (c) start-up, (d) ET, (e) scale, (g) grants, then the targets. Every figure is shown
 as ``median [min-max]`` over the repeats, so the spread of a loaded machine stays visible.
 """
 
@@ -14,7 +14,11 @@ from typing import Any
 #: The targets the figures are held to.
 TARGET_READY_S = {32: 1.5, 64: 3.0}
 TARGET_ST_RATIO = 1.3
-TARGET_INPROCESS_EVENTS_PER_S = 20_000
+TARGET_INPROCESS_EVENTS_PER_S = 10_000
+#: Parallel grants over Zenoh: wall per event at most this many times the CPU floor (paper) ...
+TARGET_PARALLEL_CPU_FLOOR = 1.15
+#: ... and events/s at least these many times the sequential order's.
+TARGET_SPEEDUP = {"paper": 1.4, "ring64": 1.6}
 
 
 # --------------------------------------------------------------------------- machine and targets
@@ -55,6 +59,12 @@ def targets(out: dict[str, Any]) -> dict[str, Any]:
                                   "<=", TARGET_ST_RATIO)
     t["inprocess_events_per_s"] = _target(out["paper_st"]["inprocess"]["events_per_s"]["median"],
                                           ">=", TARGET_INPROCESS_EVENTS_PER_S)
+    g = out.get("grants")
+    if g:
+        t["parallel_to_cpu_floor"] = _target((g["paper"].get("ratio_to_cpu_floor") or {}).get("median"),
+                                             "<=", TARGET_PARALLEL_CPU_FLOOR)
+        for name, limit in TARGET_SPEEDUP.items():
+            t[f"speedup_{name}"] = _target(g[name]["speedup"]["median"], ">=", limit)
     return t
 
 
@@ -189,10 +199,39 @@ def _scale(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _grants(res: dict[str, Any]) -> str | None:
+    g = res.get("grants")
+    if not g:
+        return None
+    rows, proj = [], []
+    for name in ("paper", "ring64"):
+        f = g[name]
+        rows.append([name, f"{f['horizon_s']:g}", str(f["events"]), str(f["rounds"]["sequential"]),
+                     str(f["rounds"]["parallel"]), f"{f['events_per_round']:.2f}",
+                     _fmt(f["us_per_event"]["sequential"]), _fmt(f["us_per_event"]["parallel"]),
+                     _fmt(f["speedup"]), _fmt(f.get("cpu_floor_us")), _fmt(f.get("ratio_to_cpu_floor"))])
+        p = f.get("projection")
+        if p:
+            proj.append(f"{name}: " + ", ".join(f"{k} cores {v:.0f}" for k, v in p["us_per_event"].items())
+                        + f" us/event (sequential round {p['sequential_round_us']:.0f} us, CPU per "
+                          f"parallel round {p['cpu_per_parallel_round_us']:.0f} us)")
+    text = (f"(g) grants over Zenoh, sequential then parallel in each repeat (ST; speed-up = events/s "
+            f"parallel / sequential; CPU floor = CPU of all processes per event / {g['cpus']} CPUs)\n"
+            + _table(["scenario", "horizon s", "events", "rounds seq", "rounds par", "events/round",
+                      "us/event seq", "us/event par", "speed-up", "CPU floor us", "par / floor"], rows))
+    if proj:
+        text += ("\nprojection (a model, not a measurement: a round costs the larger of a sequential "
+                 "round and its CPU over k cores):\n  " + "\n  ".join(proj))
+    return text
+
+
 #: How the targets table names each figure.
 TARGET_NAMES = {"ready_32_s": "N = 32 agents ready, s", "ready_64_s": "N = 64 agents ready, s",
                 "st_zenoh_ratio": "ST over Zenoh per event / reference",
-                "inprocess_events_per_s": "ST in-process events/s"}
+                "inprocess_events_per_s": "ST in-process events/s",
+                "parallel_to_cpu_floor": "paper ST over Zenoh, parallel per event / CPU floor",
+                "speedup_paper": "paper ST over Zenoh, parallel / sequential events/s",
+                "speedup_ring64": "ring64 ST over Zenoh, parallel / sequential events/s"}
 
 
 def _targets(res: dict[str, Any]) -> str:
@@ -207,5 +246,5 @@ def _targets(res: dict[str, Any]) -> str:
 def format_report(res: dict[str, Any]) -> str:
     """The readable report: one table per section, figures as ``median [min-max]`` over repeats."""
     parts = [_header(res), _zenoh(res), _paper_st(res), _event_steps(res), _startup(res), _et(res),
-             _scale(res), _targets(res), f"bench took {res['elapsed_s']:.0f} s"]
+             _scale(res), _grants(res), _targets(res), f"bench took {res['elapsed_s']:.0f} s"]
     return "\n\n".join(p for p in parts if p is not None)

@@ -65,10 +65,12 @@ def _cpu_now(swarm: Any) -> dict[str, float | None]:
             "agents": cpu_of(p.pid for p in getattr(swarm, "procs", {}).values())}
 
 
-def timed_run(sc: Scenario, dz: Design, rule: str, transport: str, out_dir: str | Path) -> dict[str, Any]:
+def timed_run(sc: Scenario, dz: Design, rule: str, transport: str, out_dir: str | Path,
+              sequential: bool = False) -> dict[str, Any]:
     """One simulation run, with its loop time (agents ready .. Finish answered) apart from the
     total wall time (which includes start-up and shut-down), and the CPU time every process of
-    the run spent in the loop (None where /proc is not there)."""
+    the run spent in the loop (None where /proc is not there). ``sequential``: grant one instant
+    at a time instead of in parallel rounds; ``rounds`` says how many rounds the grants took."""
     from .. import simulation
 
     marks: dict[str, Any] = {}
@@ -88,7 +90,8 @@ def timed_run(sc: Scenario, dz: Design, rule: str, transport: str, out_dir: str 
 
     path = Path(out_dir) / f"{sc.name}_{rule}_{transport}.mcap"
     res = simulation.run(sc, dz, rule, simulation.make_swarm(transport, sc.n_agents),
-                         simulation.RunOptions(path=path, progress=False, on_start=on_start))
+                         simulation.RunOptions(path=path, progress=False, on_start=on_start,
+                                               sequential=sequential))
     path.unlink(missing_ok=True)
     loop = marks["end"] - marks["ready"]
     events = res.total_triggers + sc.n_agents
@@ -96,7 +99,8 @@ def timed_run(sc: Scenario, dz: Design, rule: str, transport: str, out_dir: str 
         part: us_per(marks["cpu0"][part], marks["cpu1"][part], events) for part in CPU_PARTS}
     cpu["total"] = None if None in cpu.values() else sum(cpu.values())  # type: ignore[arg-type]
     return {"wall_s": res.wall_time_s, "loop_s": loop, "events": events,
-            "triggers": res.total_triggers, "messages": res.total_messages, "cpu_us_per_event": cpu}
+            "triggers": res.total_triggers, "messages": res.total_messages, "cpu_us_per_event": cpu,
+            "rounds": (res.grants or {}).get("rounds")}
 
 
 def us_per_event(run: dict[str, Any]) -> float:
@@ -109,6 +113,7 @@ def rates(runs: list[dict[str, Any]]) -> dict[str, Any]:
     r0 = runs[0]
     return {
         "events": r0["events"], "triggers": r0["triggers"], "messages": r0["messages"],
+        "rounds": r0.get("rounds"),
         "wall_s": stat_of(runs, lambda r: r["wall_s"]),
         "loop_s": stat_of(runs, lambda r: r["loop_s"]),
         "events_per_s": stat_of(runs, lambda r: r["events"] / r["loop_s"]),
