@@ -6,56 +6,78 @@ this very code, so their events are identical to the nanosecond.
 
 Between its own events the agent's trajectory is a function of the segment start (t_k, x~, E,
 p_i(t_k)) and t alone (see `agent.dynamics`): a neighbour's query reads it and never changes it.
+
+A `Net` hands over message objects: over Zenoh it encodes what it sends and decodes (validates)
+what it receives; in-process it passes the objects themselves, and the sizes of their encodings
+for the records. Either way the core checks each message against what it asked for.
 """
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from typing import Callable, Protocol
+import math
+from typing import Callable, NamedTuple, Protocol
 
 import numpy as np
 
 from . import triggering as trg
 from . import wire
 from .records import (COND_INIT, KIND_PUBLICATION, KIND_PUSH, KIND_QUERY, KIND_REPLY,
-                      EventRecord, MessageRecord, Sample, finite_or_minus_one)
+                      event_wire, finite_or_minus_one, message_wire, sample_wire)
 from .config import AgentConfig
 from .dynamics import Propagator
 from .errors import AgentError, NeighbourError, WireError
-from .expressions import parse
+from .formation import Formation
 from .rules import CheckContext, EventContext, get_rule
+
+
+class Answer(NamedTuple):
+    """A neighbour's answer to one state query: its reply (decoded and validated when it came
+    over the network) and the sizes of the query and reply payloads."""
+
+    reply: wire.StateReply
+    query_nbytes: int
+    reply_nbytes: int
 
 
 class Net(Protocol):
     """The agent's view of its neighbours."""
 
-    def query(self, payloads: dict[int, bytes],
-              meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, bytes]:
-        """Send one query to each target j and return every reply, keyed by j. ``meanwhile``
+    def query(self, queries: dict[int, wire.StateQuery],
+              meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, Answer]:
+        """Send one query to each target j and return every answer, keyed by j. ``meanwhile``
         runs once the queries are on their way, before the replies are awaited: the agent's own
         work overlaps the neighbours' (it must not touch what a neighbour's query reads).
         ``at_ns``: under a network, the instant the queries arrive (the network's envelope,
         beside the payload); the targets answer with their state then."""
 
-    def publish(self, t_ns: int, payload: bytes) -> None:
-        """Publish ``payload`` (the estimate of check ``t_ns``) to all neighbours (monitored rules)."""
+    def publish(self, t_ns: int, msg: wire.Estimate) -> None:
+        """Publish ``msg`` (the estimate of check ``t_ns``) to all neighbours (monitored rules)."""
 
     def collect(self, t_ns: int, senders: tuple[int, ...],
-                times: tuple[int, ...] | None = None) -> dict[int, bytes]:
+                times: tuple[int, ...] | None = None) -> dict[int, wire.Estimate]:
         """The publications of ``senders`` for check ``t_ns`` (under a network: sender k's of
         check ``times[k]``, which may be used again), waiting for them if need be."""
 
-    def push(self, seq: int, payload: bytes) -> None:
+    def push(self, seq: int, msg: wire.Push) -> None:
         """Predictive rules: publish this agent's push number ``seq`` to its neighbours."""
 
-    def collect_pushes(self, wants: list[tuple[int, int]]) -> dict[tuple[int, int], bytes]:
+    def collect_pushes(self, wants: list[tuple[int, int]]) -> dict[tuple[int, int], wire.Push]:
         """Predictive rules: the pushes ``(sender, number)`` of ``wants``, waiting if need be."""
 
 
-@dataclass(frozen=True)
-class Segment:
-    """Agent i between two of its events: held since ``t0_ns``; replaced whole, never mutated."""
+class _Sampled(NamedTuple):
+    """An event's sample, before its record is complete (a scheduled rule's next instant)."""
+
+    t_ns: int
+    condition: str
+    p_norm: float
+    e_norm: float
+    eps_norm: float
+
+
+class Segment(NamedTuple):
+    """Agent i between two of its events: held since ``t0_ns``; replaced whole, never mutated
+    (a named tuple: made once per event, at a third of a frozen dataclass's cost)."""
 
     t0_ns: int
     xt0: np.ndarray          # x~ = x - h at t0
@@ -78,11 +100,13 @@ class AgentCore:
         self.mode = self.rule.mode
         self.prop = Propagator(cfg.A, cfg.B, cfg.C, cfg.G, cache_size=16384)
         self.prop.transition(1)  # imports scipy's expm now, not inside the first neighbour query
-        self.h_exprs = tuple(parse(s) for s in cfg.formation)
-        self._h_of: dict[int, tuple] = {}    # agent -> its h components as functions of t
+        self.formation = Formation.shared(cfg.formation, cfg.n_agents)
+        self._h = self.formation.h
         self.neighbour_ids = tuple(j for j, _ in cfg.neighbours)
         self.weights = dict(cfg.neighbours)
         n, m = cfg.n, cfg.B.shape[1]
+        self.n, self.q = n, cfg.C.shape[0]
+        self._C, self._K = cfg.C, cfg.K
         h0 = self.h(self.id, 0)
         zeros = np.zeros(n)
         self.seg = self._segment(0, cfg.x0 - h0, cfg.x0 - cfg.xhat0, zeros, zeros, np.zeros(m),
@@ -91,13 +115,14 @@ class AgentCore:
         self.pending_condition = COND_INIT
         self.next_ns = 0
         self.next_grid_ns = 0
-        self._pending_event: EventRecord | None = None   # sampled, next instant not yet known
+        self._pending_event: _Sampled | None = None   # sampled, next instant not yet known
         self._phase1: dict[int, wire.StateReply] = {}
         self._check: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._replies: dict[int, dict[int, wire.StateReply]] = {}   # under a network: j -> answered at -> reply
-        self.events: list[EventRecord] = []
-        self.messages: list[MessageRecord] = []
-        self.telemetry: list[Sample] = []
+        # what the next report holds: the wire forms of `EventRecord`s, `MessageRecord`s and `Sample`s
+        self.events: list[list] = []
+        self.messages: list[list] = []
+        self.telemetry: list[list] = []
         if self.mode == "predictive":   # what this agent holds of its neighbours, and they of it
             from .rules.predict import Held
 
@@ -112,12 +137,8 @@ class AgentCore:
         return Segment(t0_ns, xt0, E0, p_held, p_before, u_c, eps_k, self.prop.stack(xt0, E0, u_c))
 
     def h(self, i: int, t_ns: int) -> np.ndarray:
-        """h_i(t) from the formation expressions."""
-        fns = self._h_of.get(i)
-        if fns is None:
-            fns = self._h_of[i] = tuple(e.bind(i, self.cfg.n_agents) for e in self.h_exprs)
-        t = t_ns / 1e9
-        return np.array([f(t) for f in fns])
+        """h_i(t) from the formation expressions (read-only: shared by the agents of a process)."""
+        return self._h(i, t_ns)
 
     def state_at(self, t_ns: int, seg: Segment | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(x~, E) at ``t_ns`` in segment ``seg`` (default: the current one)."""
@@ -130,7 +151,7 @@ class AgentCore:
     def _observed(self, t_ns: int, seg: Segment | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x, x_hat, z, E) at t: x = x~ + h, x_hat = x - E, z = x_hat - h."""
         xt, E = self.state_at(t_ns, seg)
-        h = self.h(self.id, t_ns)
+        h = self._h(self.id, t_ns)
         x = xt + h
         x_hat = x - E
         return x, x_hat, x_hat - h, E
@@ -138,32 +159,37 @@ class AgentCore:
     def _own(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x~, E, x_hat, z) of this agent at t; z = x_hat - h, as a neighbour computes it."""
         xt, E = self.state_at(t_ns)
-        h = self.h(self.id, t_ns)
+        h = self._h(self.id, t_ns)
         x_hat = (xt + h) - E
         return xt, E, x_hat, x_hat - h
 
     # ----------------------------------------------------------------- serving neighbours
     def serve(self, payload: bytes, at_ns: int | None = None) -> bytes:
+        """Answer a neighbour's encoded `StateQuery` with the encoded reply (see `answer`)."""
+        return self.answer(wire.decode(payload, wire.StateQuery, run=self.run), at_ns).encode()
+
+    def answer(self, q: wire.StateQuery, at_ns: int | None = None) -> wire.StateReply:
         """Answer a neighbour's `StateQuery` (under a network: as it arrives at ``at_ns``).
         Reads the current segment once (thread-safe)."""
-        q = wire.decode(payload, wire.StateQuery, run=self.run)
+        t_ns = q.t_ns
         if at_ns is not None:
-            if at_ns < q.t_ns:
-                raise WireError(f"agent {self.id}: a query sent at {q.t_ns} ns arriving at {at_ns} ns")
-            q = wire.StateQuery(q.run, at_ns, q.sender, q.target, q.phase)
+            if at_ns < t_ns:
+                raise WireError(f"agent {self.id}: a query sent at {t_ns} ns arriving at {at_ns} ns")
+            t_ns = at_ns
         if q.target != self.id:
             raise WireError(f"agent {self.id} got a query for agent {q.target}")
         if q.sender not in self.weights:
             raise WireError(f"agent {self.id} got a query from agent {q.sender}, not a neighbour")
         seg = self.seg
         if q.phase == wire.PHASE_SCHEDULE:
-            return wire.StateReply(self.run, q.t_ns, self.id, [], [], seg.p_held.tolist()).encode()
+            return wire.StateReply(self.run, t_ns, self.id, [], [], seg.p_held.tolist())
         if q.phase != wire.PHASE_SAMPLE:
             raise WireError(f"unknown query phase {q.phase}")
-        _, x_hat, _, E = self._observed(q.t_ns, seg)
-        p = seg.p_before if seg.t0_ns == q.t_ns and self.started else seg.p_held
-        return wire.StateReply(self.run, q.t_ns, self.id, x_hat.tolist(),
-                               (self.cfg.C @ E).tolist(), p.tolist()).encode()
+        xt, E = self.state_at(t_ns, seg)
+        x_hat = (xt + self._h(self.id, t_ns)) - E
+        p = seg.p_before if seg.t0_ns == t_ns and self.started else seg.p_held
+        return wire.StateReply(self.run, t_ns, self.id, x_hat.tolist(), self._C.dot(E).tolist(),
+                               p.tolist())
 
     # ----------------------------------------------------------------- telemetry
     def _telemetry_until(self, t_ns: int, inclusive: bool = False) -> None:
@@ -175,45 +201,56 @@ class AgentCore:
             if g > self.cfg.horizon_ns:
                 break
             x, x_hat, z, E = self._observed(g, seg)
-            self.telemetry.append(Sample(g, x.tolist(), x_hat.tolist(), z.tolist(),
-                                         seg.p_held.tolist(), (self.cfg.C @ E).tolist()))
+            self.telemetry.append(sample_wire(g, x.tolist(), x_hat.tolist(), z.tolist(),
+                                              seg.p_held.tolist(), self._C.dot(E).tolist()))
             self.next_grid_ns = g + rec
 
     # ----------------------------------------------------------------- events
     def _resample(self, t_ns: int, xt: np.ndarray, E: np.ndarray, p: np.ndarray, eps: np.ndarray,
-                  condition: str) -> EventRecord:
-        """Start a new segment at t with p_i(t_k) = p; return its event (a scheduled rule's next
-        instant and details are added when it schedules)."""
+                  condition: str) -> _Sampled:
+        """Start a new segment at t with p_i(t_k) = p; return its sample (what its event record
+        holds before the rule adds its details)."""
         old = self.seg
         norm_e = trg.norm(old.p_held - p)
-        self.seg = self._segment(t_ns, xt, E, p, old.p_held, self.cfg.alpha * (self.cfg.K @ p), eps)
+        self.seg = self._segment(t_ns, xt, E, p, old.p_held, self.cfg.alpha * self._K.dot(p), eps)
         self.started = True
-        return EventRecord(t_ns, self.id, condition, trg.norm(p), norm_e, trg.norm(eps))
+        return _Sampled(t_ns, condition, trg.norm(p), norm_e, trg.norm(eps))
+
+    @staticmethod
+    def _event(s: _Sampled, next_ns: int = -1, details: dict | None = None,
+               t_sample_ns: int = -1, ages_ns: tuple = ()) -> list:
+        """The record (wire form) of the event sampled as ``s``."""
+        return event_wire(s.t_ns, s.condition, s.p_norm, s.e_norm, s.eps_norm, next_ns, details,
+                          t_sample_ns, ages_ns)
 
     def _z_of(self, j: int, t_ns: int, x_hat_j: list) -> np.ndarray:
-        return np.array(x_hat_j) - self.h(j, t_ns)
+        return np.array(x_hat_j) - self._h(j, t_ns)
 
-    def _check_reply(self, j: int, t_ns: int, data: bytes, sample: bool) -> wire.StateReply:
-        r = wire.decode(data, wire.StateReply, run=self.run)
-        n, q = self.cfg.n, self.cfg.C.shape[0]
+    def _check_reply(self, j: int, t_ns: int, r: wire.StateReply, sample: bool) -> wire.StateReply:
+        if not math.isfinite(sum(r.x_hat) + sum(r.eps) + sum(r.p)):  # else all are finite
+            wire.check_finite(r)
         if r.sender != j or r.t_ns != t_ns:
             raise WireError(f"agent {self.id}: reply from agent {r.sender} for t = {r.t_ns} ns; "
                             f"expected agent {j} at {t_ns} ns")
-        if len(r.p) != n or (sample and (len(r.x_hat) != n or len(r.eps) != q)):
+        n = self.n
+        if len(r.p) != n or (sample and (len(r.x_hat) != n or len(r.eps) != self.q)):
             raise WireError(f"agent {self.id}: reply from agent {j} has vectors of the wrong size")
         return r
 
     def _query(self, t_ns: int, targets: tuple[int, ...], phase: int, net: Net,
                meanwhile: Callable[[], None] | None = None) -> dict[int, wire.StateReply]:
-        payloads = {j: wire.StateQuery(self.run, t_ns, self.id, j, phase).encode() for j in targets}
-        raw = net.query(payloads, meanwhile)
+        run, me = self.run, self.id
+        answers = net.query({j: wire.StateQuery(run, t_ns, me, j, phase) for j in targets}, meanwhile)
         out = {}
+        messages = self.messages
+        sample = phase == wire.PHASE_SAMPLE
         for j in targets:
-            if j not in raw:
-                raise NeighbourError(f"agent {self.id}: no reply from neighbour {j} at t = {t_ns} ns", j)
-            out[j] = self._check_reply(j, t_ns, raw[j], phase == wire.PHASE_SAMPLE)
-            self.messages.append(MessageRecord(t_ns, self.id, j, KIND_QUERY, len(payloads[j])))
-            self.messages.append(MessageRecord(t_ns, j, self.id, KIND_REPLY, len(raw[j])))
+            a = answers.get(j)
+            if a is None:
+                raise NeighbourError(f"agent {me}: no reply from neighbour {j} at t = {t_ns} ns", j)
+            out[j] = self._check_reply(j, t_ns, a.reply, sample)
+            messages.append(message_wire(t_ns, me, j, KIND_QUERY, a.query_nbytes))
+            messages.append(message_wire(t_ns, j, me, KIND_REPLY, a.reply_nbytes))
         return out
 
     def grant(self, t_ns: int, cotriggered: list[int], net: Net) -> None:
@@ -231,9 +268,10 @@ class AgentCore:
 
         replies = self._query(t_ns, self.neighbour_ids, wire.PHASE_SAMPLE, net, meanwhile)
         xt, E, _, z_i = own[0]
+        w = self.weights
         p = trg.combined_measurement(
-            z_i, ((self.weights[j], self._z_of(j, t_ns, replies[j].x_hat)) for j in self.neighbour_ids))
-        eps = self.cfg.C @ E
+            z_i, [(w[j], self._z_of(j, t_ns, replies[j].x_hat)) for j in self.neighbour_ids])
+        eps = self._C.dot(E)
         self._pending_event = self._resample(t_ns, xt, E, p, eps, self.pending_condition)
         self._phase1 = replies
         if not cotriggered:
@@ -254,17 +292,19 @@ class AgentCore:
 
     def _schedule(self, t_ns: int) -> None:
         seg = self.seg
-        nbrs = tuple((j, self.weights[j], np.array(self._phase1[j].p), np.array(self._phase1[j].eps))
-                     for j in self.neighbour_ids)
-        ctx = EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, nbrs)
+        phase1, w = self._phase1, self.weights
+        nbrs = []
+        for j in self.neighbour_ids:
+            r = phase1[j]
+            nbrs.append((j, w[j], np.array(r.p), np.array(r.eps)))
+        ctx = EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, tuple(nbrs))
         d = self.rule.decide(ctx)
         step = trg.seconds_to_step_ns(d.dt, self.cfg.horizon_ns + 1)
         self.next_ns = t_ns + step
         self.pending_condition = d.condition
         ev = self._pending_event
         assert ev is not None
-        self.events.append(dataclasses.replace(ev, next_ns=self.next_ns,
-                                               details=finite_or_minus_one(d.details)))
+        self.events.append(self._event(ev, self.next_ns, finite_or_minus_one(d.details)))
         self._pending_event = None
         self._phase1 = {}
 
@@ -284,14 +324,15 @@ class AgentCore:
             for j, s in todo:
                 (rest.append((j, s)) if j in once else once.__setitem__(j, s))
             todo = rest
-            payloads = {j: wire.StateQuery(self.run, s, self.id, j, wire.PHASE_SAMPLE).encode()
-                        for j, s in once.items()}
-            raw = net.query(payloads, None, at_ns=t_ns)
+            queries = {j: wire.StateQuery(self.run, s, self.id, j, wire.PHASE_SAMPLE)
+                       for j, s in once.items()}
+            answers = net.query(queries, None, at_ns=t_ns)
             for j in once:
-                if j not in raw:
+                a = answers.get(j)
+                if a is None:
                     raise NeighbourError(f"agent {self.id}: no reply from neighbour {j} at t = {t_ns} ns", j)
-                self._replies.setdefault(j, {})[t_ns] = self._check_reply(j, t_ns, raw[j], True)
-                self.messages.append(MessageRecord(t_ns, j, self.id, KIND_REPLY, len(raw[j])))
+                self._replies.setdefault(j, {})[t_ns] = self._check_reply(j, t_ns, a.reply, True)
+                self.messages.append(message_wire(t_ns, j, self.id, KIND_REPLY, a.reply_nbytes))
 
     def apply(self, t_ns: int, t_sample_ns: int, use: list[int]) -> None:
         """The event asked at ``t_sample_ns`` applies at ``t_ns`` with the replies ``use`` names
@@ -325,15 +366,14 @@ class AgentCore:
             nbrs.append((j, w, np.array(r.p), np.array(r.eps)))
             ages.append((j, t_ns - s))
         p = trg.combined_measurement(z_i, terms)
-        eps = self.cfg.C @ E
+        eps = self._C.dot(E)
         ev = self._resample(t_ns, xt, E, p, eps, self.pending_condition)
         seg = self.seg
         d = self.rule.decide(EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, tuple(nbrs)))
         self.next_ns = t_ns + trg.seconds_to_step_ns(d.dt, self.cfg.horizon_ns + 1)
         self.pending_condition = d.condition
-        self.events.append(dataclasses.replace(ev, next_ns=self.next_ns,
-                                               details=finite_or_minus_one(d.details),
-                                               t_sample_ns=t_sample_ns, ages_ns=tuple(ages)))
+        self.events.append(self._event(ev, self.next_ns, finite_or_minus_one(d.details),
+                                       t_sample_ns, tuple(ages)))
 
     # ----------------------------------------------------------------- predictive rules
     def _state(self):
@@ -351,13 +391,13 @@ class AgentCore:
         z = self.rule.own_z(t_ns, self._state())
         seg = self.seg
         p_norm = trg.norm(seg.p_held)
-        payload = wire.Push(self.run, t_ns, self.id, self.push_seq, z.tolist(), seg.u_c.tolist(),
-                            p_norm).encode()
-        net.push(self.push_seq, payload)
+        msg = wire.Push(self.run, t_ns, self.id, self.push_seq, z.tolist(), seg.u_c.tolist(), p_norm)
+        net.push(self.push_seq, msg)
         self.push_seq += 1
         self.pushed = Held(t_ns, z, seg.u_c, p_norm)
+        nbytes = wire.encoded_size(msg)
         for j in self.neighbour_ids:
-            self.messages.append(MessageRecord(t_ns, self.id, j, KIND_PUSH, len(payload)))
+            self.messages.append(message_wire(t_ns, self.id, j, KIND_PUSH, nbytes))
 
     def push_step(self, t_ns: int, senders: list[int], seqs: list[int], net: Net) -> None:
         """At ``t_ns``: take the pushes that arrive now, then push if the push condition holds
@@ -376,7 +416,8 @@ class AgentCore:
             wants = list(zip(senders, seqs))
             got = net.collect_pushes(wants)
             for j, seq in sorted(wants, key=lambda w: w[1]):   # a sender's pushes in its order
-                m = wire.decode(got[j, seq], wire.Push, run=self.run)
+                m = got[j, seq]
+                wire.check_finite(m)
                 n, mm = self.cfg.n, self.cfg.B.shape[1]
                 if m.sender != j or m.seq != seq or m.t_ns > t_ns or len(m.z) != n or len(m.u_c) != mm:
                     raise WireError(f"agent {self.id}: push {m.seq} of agent {m.sender} at "
@@ -412,9 +453,9 @@ class AgentCore:
         self._telemetry_until(t_ns)
         xt, E, _, _ = self._own(t_ns)
         p = self.rule.p_tilde(t_ns, state)
-        ev = self._resample(t_ns, xt, E, p, self.cfg.C @ E, condition)
+        ev = self._resample(t_ns, xt, E, p, self._C.dot(E), condition)
         self.controlled_ns = t_ns
-        self.events.append(dataclasses.replace(ev, details=finite_or_minus_one(
+        self.events.append(self._event(ev, details=finite_or_minus_one(
             {k: float(v) for k, v in details.items()})))
         if (self.rule.push_on_control or condition == COND_INIT) and \
                 not np.array_equal(self.seg.u_c, self.pushed.u_c):
@@ -430,17 +471,18 @@ class AgentCore:
         self.next_ns = nxt
 
     # ----------------------------------------------------------------- monitored rules
-    def begin_check(self, t_ns: int) -> bytes:
-        """A monitoring check at t: publish x_hat_i(t) to the neighbours (returns the payload)."""
+    def begin_check(self, t_ns: int) -> wire.Estimate:
+        """A monitoring check at t: the estimate x_hat_i(t) to publish to the neighbours."""
         self._telemetry_until(t_ns)
         xt, E, x_hat, z = self._own(t_ns)
         self._check = (t_ns, xt, E, z)
-        payload = wire.Estimate(self.run, t_ns, self.id, x_hat.tolist()).encode()
+        msg = wire.Estimate(self.run, t_ns, self.id, x_hat.tolist())
+        nbytes = wire.encoded_size(msg)
         for j in self.neighbour_ids:
-            self.messages.append(MessageRecord(t_ns, self.id, j, KIND_PUBLICATION, len(payload)))
-        return payload
+            self.messages.append(message_wire(t_ns, self.id, j, KIND_PUBLICATION, nbytes))
+        return msg
 
-    def end_check(self, t_ns: int, received: dict[int, bytes],
+    def end_check(self, t_ns: int, received: dict[int, wire.Estimate],
                   times: dict[int, int] | None = None) -> None:
         """Evaluate the rule with the neighbours' estimates (fresh ones; under a network those of
         the instants ``times`` names, a neighbour absent from it never heard from yet: it counts
@@ -454,27 +496,30 @@ class AgentCore:
                 continue
             if j not in received:
                 raise NeighbourError(f"agent {self.id}: no estimate from neighbour {j} at t = {s} ns", j)
-            m = wire.decode(received[j], wire.Estimate, run=self.run)
+            m = received[j]
+            wire.check_finite(m)
             if m.sender != j or m.t_ns != s or len(m.x_hat) != self.cfg.n:
                 raise WireError(f"agent {self.id}: estimate from {m.sender} at {m.t_ns} ns; "
                                 f"expected agent {j} at {s} ns with {self.cfg.n} components")
             zs.append((self.weights[j], self._z_of(j, s, m.x_hat)))
         p = trg.combined_measurement(z_i, zs)
-        eps = self.cfg.C @ E
+        eps = self._C.dot(E)
+        details = None
         if not self.started:
-            ev = self._resample(t_ns, xt, E, p, eps, COND_INIT)
+            sampled = self._resample(t_ns, xt, E, p, eps, COND_INIT)
         else:
             seg = self.seg
             v = self.rule.verdict(CheckContext(self.cfg, t_ns, p, seg.p_held, eps, seg.eps_k))
             if v.condition is None:
                 self._check = None
                 return
-            ev = dataclasses.replace(self._resample(t_ns, xt, E, p, eps, v.condition),
-                                     details=finite_or_minus_one(v.details))
+            sampled = self._resample(t_ns, xt, E, p, eps, v.condition)
+            details = finite_or_minus_one(v.details)
         if times is not None:  # the age of each value used, only for a check that fired
             ages = tuple((j, t_ns - times[j] if j in times else -1) for j in self.neighbour_ids)
-            ev = dataclasses.replace(ev, t_sample_ns=t_ns, ages_ns=ages)
-        self.events.append(ev)
+            self.events.append(self._event(sampled, details=details, t_sample_ns=t_ns, ages_ns=ages))
+        else:
+            self.events.append(self._event(sampled, details=details))
         self._check = None
 
     def checks(self, t0_ns: int, t1_ns: int) -> range:
@@ -487,12 +532,11 @@ class AgentCore:
     def finish(self, t_ns: int) -> None:
         self._telemetry_until(t_ns, inclusive=True)
 
-    def take_report(self, error: str | None = None, culprit: int = -1) -> bytes:
+    def take_report(self, error: str | None = None, culprit: int = -1) -> wire.Report:
         """The buffered records as a `wire.Report` (then cleared); ``error`` and the agent at
         fault (``culprit``, -1: this one) when the command failed."""
         rep = wire.Report(self.run, self.id, error, culprit,
                           self.next_ns if self.mode != "monitored" else -1,
-                          [e.to_wire() for e in self.events], [m.to_wire() for m in self.messages],
-                          [s.to_wire() for s in self.telemetry])
+                          self.events, self.messages, self.telemetry)
         self.events, self.messages, self.telemetry = [], [], []
-        return rep.encode()
+        return rep

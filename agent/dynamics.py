@@ -22,13 +22,19 @@ dt is the product of the maps of its base-64 digits, dt = sum_k d_k 64^k ns: one
 (digit, place) ever needed (at most 63 per place, computed on first use and kept), then 2-4
 products of (2n+m)-square matrices per new dt instead of an `expm`, at the accuracy of one `expm`
 (relative error <= 3e-12 against a 40-digit reference up to dt = 0.3 s, tests/test_dynamics.py).
+The product of the two lowest digits (4096 values of dt mod 4096 ns) is kept too, shared by the
+propagators of one M while any lives: the product of a dt's digits starts with it, in the same
+order, so it saves one product per dt exactly.
 Full maps are also cached by dt, so the periodic checks of the event-triggered baseline cost one
 matrix-vector product after the first.
+
+Products use `ndarray.dot`: the same BLAS calls as ``@`` (the same floats), at half its overhead
+on these small operands.
 """
 
 from __future__ import annotations
 
-from collections import OrderedDict
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,9 +43,19 @@ NS_PER_S = 1_000_000_000
 #: Bits per digit of the elapsed time in ns: 64 maps per place, 5 places cover 1.07 s.
 DIGIT_BITS = 6
 _DIGIT_MASK = (1 << DIGIT_BITS) - 1
+#: The two lowest digits, whose products are kept (`Propagator._low`).
+_LOW_BITS = 2 * DIGIT_BITS
+_LOW_MASK = (1 << _LOW_BITS) - 1
 
 
 _DIGIT_TABLES: dict[tuple, list[dict[int, np.ndarray]]] = {}
+
+
+class _LowProducts(dict):
+    """dt mod 4096 (not 0) -> the product of the maps of its two digits, for one M."""
+
+
+_LOW_TABLES: weakref.WeakValueDictionary[tuple, _LowProducts] = weakref.WeakValueDictionary()
 
 
 def _expm(m: np.ndarray) -> np.ndarray:
@@ -75,12 +91,20 @@ class Propagator:
         M[:n, n:n + m] = B
         M[n + m:, n + m:] = A - G @ C
         self._M = M
-        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        key = (M.shape, M.tobytes())
+        # dt -> e^{M dt}, bounded: it starts over when full (the maps of the current segments
+        # are computed again, at a few products each)
+        self._cache: dict[int, np.ndarray] = {}
         self._cache_size = cache_size
         # place k: digit d -> e^{M d 64^k ns}; shared by every propagator of the same M in this
         # process (the agents of an in-process run), as the maps depend on M alone
-        self._digits = _DIGIT_TABLES.setdefault((M.shape, M.tobytes()), [])
+        self._digits = _DIGIT_TABLES.setdefault(key, [])
+        lows = _LOW_TABLES.get(key)
+        if lows is None:
+            lows = _LOW_TABLES[key] = _LowProducts()
+        self._lows = lows
         self._identity = np.eye(2 * n + m)
+        self._identity.flags.writeable = False
 
     def _digit(self, place: int, d: int) -> np.ndarray:
         while len(self._digits) <= place:
@@ -92,29 +116,49 @@ class Propagator:
             table[d] = F
         return F
 
+    def _low(self, low: int) -> np.ndarray:
+        """The product of the maps of the digits of ``low`` (1 <= low < 4096), lowest first."""
+        F = self._lows.get(low)
+        if F is None:
+            d0, d1 = low & _DIGIT_MASK, low >> DIGIT_BITS
+            if not d1:
+                F = self._digit(0, d0)
+            elif not d0:
+                F = self._digit(1, d1)
+            else:
+                F = self._digit(0, d0).dot(self._digit(1, d1))
+            self._lows[low] = F
+        return F
+
     def transition(self, dt_ns: int) -> np.ndarray:
-        """e^{M dt} for an elapsed time of ``dt_ns`` nanoseconds (>= 0): s(t0+dt) = F s(t0)."""
-        if dt_ns == 0:
-            return self._identity
+        """e^{M dt} for an elapsed time of ``dt_ns`` nanoseconds (>= 0): s(t0+dt) = F s(t0).
+        The product of its digits' maps, lowest place first (the two lowest as one kept product)."""
         cached = self._cache.get(dt_ns)
         if cached is not None:
-            self._cache.move_to_end(dt_ns)
             return cached
+        if dt_ns == 0:
+            return self._identity
         if dt_ns < 0:
             raise ValueError(f"elapsed time must be >= 0 ns; got {dt_ns}")
-        F: np.ndarray | None = None
-        place, rest = 0, dt_ns
+        low = dt_ns & _LOW_MASK
+        F: np.ndarray | None = self._lows.get(low)
+        if F is None and low:
+            F = self._low(low)
+        digits = self._digits
+        place, rest = 2, dt_ns >> _LOW_BITS
         while rest:
             d = rest & _DIGIT_MASK
             if d:
-                D = self._digit(place, d)
-                F = D if F is None else F @ D
+                D = digits[place].get(d) if place < len(digits) else None
+                if D is None:
+                    D = self._digit(place, d)
+                F = D if F is None else F.dot(D)
             rest >>= DIGIT_BITS
             place += 1
         assert F is not None
+        if len(self._cache) >= self._cache_size:
+            self._cache.clear()
         self._cache[dt_ns] = F
-        if len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
         return F
 
     def maps(self, dt_ns: int) -> SegmentMaps:
@@ -132,7 +176,7 @@ class Propagator:
         n = self.n
         if dt_ns == 0:
             return s0[:n], s0[n + self.m:]
-        s = self.transition(dt_ns) @ s0
+        s = self.transition(dt_ns).dot(s0)
         return s[:n], s[n + self.m:]
 
     def propagate(self, xt0: np.ndarray, E0: np.ndarray, u_c: np.ndarray,

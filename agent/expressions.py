@@ -25,7 +25,7 @@ from __future__ import annotations
 import ast
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 from agent.errors import ExpressionError
 
@@ -38,6 +38,7 @@ __all__ = [
     "FUNCTIONS",
     "Expr",
     "FormationExpr",
+    "bind_all",
     "parse",
     "parse_vector",
 ]
@@ -245,6 +246,109 @@ def _compile(tree: Tree) -> Callable[[float, float, float], float]:
     raise AssertionError(f"unknown tree node {tag!r}")  # pragma: no cover
 
 
+#: The arithmetic operators of a bound expression (`_bound`) by operand shapes: "f" an operand
+#: computed from t, "c" a constant, "t" t itself; a constant or t is inlined instead of called.
+#: Each computes ``a op b`` exactly as `_compile` does, so the floats are the same.
+_BOUND_OPS: dict[tuple[str, str], Callable[[Any, Any], Callable[[float], float]]] = {
+    ("+", "ff"): lambda a, b: lambda t: a(t) + b(t),
+    ("+", "fc"): lambda a, b: lambda t: a(t) + b,
+    ("+", "cf"): lambda a, b: lambda t: a + b(t),
+    ("+", "tc"): lambda a, b: lambda t: t + b,
+    ("+", "ct"): lambda a, b: lambda t: a + t,
+    ("-", "ff"): lambda a, b: lambda t: a(t) - b(t),
+    ("-", "fc"): lambda a, b: lambda t: a(t) - b,
+    ("-", "cf"): lambda a, b: lambda t: a - b(t),
+    ("-", "tc"): lambda a, b: lambda t: t - b,
+    ("-", "ct"): lambda a, b: lambda t: a - t,
+    ("*", "ff"): lambda a, b: lambda t: a(t) * b(t),
+    ("*", "fc"): lambda a, b: lambda t: a(t) * b,
+    ("*", "cf"): lambda a, b: lambda t: a * b(t),
+    ("*", "tc"): lambda a, b: lambda t: t * b,
+    ("*", "ct"): lambda a, b: lambda t: a * t,
+    ("/", "ff"): lambda a, b: lambda t: a(t) / b(t),
+    ("/", "fc"): lambda a, b: lambda t: a(t) / b,
+    ("/", "cf"): lambda a, b: lambda t: a / b(t),
+    ("/", "tc"): lambda a, b: lambda t: t / b,
+    ("/", "ct"): lambda a, b: lambda t: a / t,
+}
+
+#: A one-argument function of ``t op c`` or ``c op t`` (op not ``**``), as one closure: the
+#: argument of the formation's ``cos(t + (i-1)*pi/4)``, computed as `_BOUND_OPS` computes it.
+_CALL_OF_LINEAR: dict[tuple[str, str], Callable[[Any, float], Callable[[float], float]]] = {
+    ("+", "tc"): lambda fn, c: lambda t: fn(t + c),
+    ("+", "ct"): lambda fn, c: lambda t: fn(c + t),
+    ("-", "tc"): lambda fn, c: lambda t: fn(t - c),
+    ("-", "ct"): lambda fn, c: lambda t: fn(c - t),
+    ("*", "tc"): lambda fn, c: lambda t: fn(t * c),
+    ("*", "ct"): lambda fn, c: lambda t: fn(c * t),
+    ("/", "tc"): lambda fn, c: lambda t: fn(t / c),
+    ("/", "ct"): lambda fn, c: lambda t: fn(c / t),
+}
+
+#: A bound operand: ("c", value), ("t", None) or ("f", function of t).
+_Part = tuple[str, Any]
+
+
+def _as_fn(part: _Part) -> Callable[[float], float]:
+    kind, x = part
+    if kind == "f":
+        return x
+    if kind == "t":
+        return lambda t: t
+    return lambda t: x
+
+
+def _bound(tree: Tree, fi: float, fN: float) -> _Part:
+    """Compile a tree for agent i of N (``fi``, ``fN``) into a function of t alone: the
+    operations of `_compile`, in the same order. Nothing is evaluated here: a constant subtree
+    left unfolded (because it raises, or is not finite) fails when evaluated, as in `_compile`."""
+    tag = tree[0]
+    if tag == "num":
+        return ("c", tree[1])
+    if tag == "const":
+        return ("c", CONSTANTS[tree[1]])
+    if tag == "name":
+        name = tree[1]
+        return ("t", None) if name == "t" else ("c", fi if name == "i" else fN)
+    if tag == "neg":
+        part = _bound(tree[1], fi, fN)
+        if part[0] == "t":
+            return ("f", lambda t: -t)
+        f = _as_fn(part)
+        return ("f", lambda t: -f(t))
+    if tag == "pos":
+        return _bound(tree[1], fi, fN)
+    if tag == "bin":
+        op, a, b = tree[1], _bound(tree[2], fi, fN), _bound(tree[3], fi, fN)
+        if op == "**":
+            pow_, fa, fb = math.pow, _as_fn(a), _as_fn(b)
+            return ("f", lambda t: pow_(fa(t), fb(t)))
+        make = _BOUND_OPS.get((op, a[0] + b[0]))
+        if make is not None:
+            return ("f", make(a[1], b[1]))
+        return ("f", _BOUND_OPS[op, "ff"](_as_fn(a), _as_fn(b)))
+    if tag == "call":
+        fn = FUNCTIONS[tree[1]][0]
+        parts = [_bound(x, fi, fN) for x in tree[2]]
+        if len(parts) == 1:
+            if parts[0][0] == "t":
+                return ("f", fn)
+            arg = tree[2][0]
+            if arg[0] == "bin" and arg[1] != "**":
+                a, b = _bound(arg[2], fi, fN), _bound(arg[3], fi, fN)
+                shape = a[0] + b[0]
+                if shape in ("tc", "ct"):
+                    return ("f", _CALL_OF_LINEAR[arg[1], shape](fn, b[1] if shape == "tc" else a[1]))
+            f = _as_fn(parts[0])
+            return ("f", lambda t: fn(f(t)))
+        fs = tuple(_as_fn(p) for p in parts)
+        if len(fs) == 2:
+            f, g = fs
+            return ("f", lambda t: fn(f(t), g(t)))
+        return ("f", lambda t: fn(*(f(t) for f in fs)))
+    raise AssertionError(f"unknown tree node {tag!r}")  # pragma: no cover
+
+
 def _checked(text: str, fn: Callable[[float, float, float], float], t: float, i: int, N: int,
              fi: float, fN: float) -> float:
     """fn(t, i, N) as a finite float, or an `ExpressionError` naming the expression and the point."""
@@ -333,10 +437,11 @@ class Expr:
 
     def bind(self, i: int, N: int) -> Callable[[float], float]:
         """This expression for agent ``i`` of ``N`` as a function of t alone, with its t-free
-        parts folded to numbers once: the very floats `evaluate` computes, at half the calls for
-        a formation like ``5*cos(t + (i-1)*pi/4)``. Errors as in `evaluate`."""
+        parts folded to numbers once: the very floats `evaluate` computes, at a third of the
+        calls for a formation like ``5*cos(t + (i-1)*pi/4)``. Errors as in `evaluate`."""
         fi, fN = float(i), float(N)
-        fn = _compile(_fold(self.tree, fi, fN))
+        bound = self._bound(fi, fN)
+        fn: Callable[[float, float, float], float] = lambda t, i, N: bound(t)
         text = self.text
 
         def at(t: float) -> float:
@@ -344,10 +449,36 @@ class Expr:
 
         return at
 
+    def _bound(self, fi: float, fN: float) -> Callable[[float], float]:
+        """The unchecked function of t of this expression for agent ``fi`` of ``fN``."""
+        return _as_fn(_bound(_fold(self.tree, fi, fN), fi, fN))
+
     @property
     def canonical(self) -> str:
         """A fully parenthesised text of the tree (re-parses to the same tree)."""
         return _unparse(self.tree)
+
+
+def bind_all(exprs: tuple[Expr, ...], i: int, N: int) -> Callable[[float], list[float]]:
+    """The components ``exprs`` for agent ``i`` of ``N`` as one function of t: their values as
+    `Expr.bind` gives them, at one finiteness check for all; a component that fails raises the
+    error of `Expr.evaluate` (the first that fails, in order)."""
+    fi, fN = float(i), float(N)
+    fns = tuple(e._bound(fi, fN) for e in exprs)
+    checked = tuple(e.bind(i, N) for e in exprs)
+    isfinite = math.isfinite
+
+    def at(t: float) -> list[float]:
+        t = float(t)
+        try:
+            values = [f(t) for f in fns]
+            if isfinite(sum(values)):  # else some value is not finite, or the sum overflowed
+                return values
+        except (OverflowError, ValueError, ZeroDivisionError):
+            pass
+        return [f(t) for f in checked]   # raises where `evaluate` raises
+
+    return at
 
 
 def parse(text: str) -> Expr:

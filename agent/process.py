@@ -19,6 +19,7 @@ import threading
 from typing import Callable
 
 from . import keys, wire
+from .core import Answer
 from .errors import AgentError, NeighbourError, WireError
 from .runtime import Runtime
 from . import trace
@@ -36,7 +37,10 @@ ROUTER_CHECK_S = 0.5
 
 
 class ZenohNet:
-    """`agent.core.Net` over a Zenoh session: one ``get`` per neighbour, issued together."""
+    """`agent.core.Net` over a Zenoh session: one ``get`` per neighbour, issued together.
+
+    Everything received is decoded and validated here (`wire.decode`) before the core sees it;
+    what is sent is encoded here."""
 
     def __init__(self, session, run: str, agent_id: int, timeout: float) -> None:
         import zenoh
@@ -46,10 +50,11 @@ class ZenohNet:
         self.id = agent_id
         self.timeout = timeout
         self.runtime: Runtime | None = None
-        self._inbox: dict[tuple[int, int], bytes] = {}
+        # (t_ns, sender) -> (payload, its message): the payload to tell a different one apart
+        self._inbox: dict[tuple[int, int], tuple[bytes, wire.Estimate]] = {}
         self._now = 0                     # the last check collected: older estimates are stale
         self._used: dict[int, int] = {}   # under a network: sender -> newest publication used
-        self._pushes: dict[tuple[int, int], bytes] = {}   # (seq, sender) -> push (predictive)
+        self._pushes: dict[tuple[int, int], tuple[bytes, wire.Push]] = {}   # (seq, sender) -> push (predictive)
         self._conflict: str | None = None
         self._cond = threading.Condition()
         self._publisher = None
@@ -58,14 +63,15 @@ class ZenohNet:
         self._zenoh = zenoh
 
     # -- neighbour queries
-    def query(self, payloads: dict[int, bytes],
-              meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, bytes]:
+    def query(self, queries: dict[int, wire.StateQuery],
+              meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, Answer]:
         trace.mark("q0", self.id)
         env = None if at_ns is None else at_ns.to_bytes(8, "little")
+        payloads = {j: q.encode() for j, q in queries.items()}
         pending = {j: self._querier(j).get(payload=p, attachment=env) for j, p in payloads.items()}
         if meanwhile is not None:
             meanwhile()
-        out: dict[int, bytes] = {}
+        out: dict[int, Answer] = {}
         for j, handler in pending.items():
             refusal = None
             answers: list[bytes] = []
@@ -75,10 +81,11 @@ class ZenohNet:
                 else:
                     answers.append(reply.ok.payload.to_bytes())
             trace.mark("qr", self.id, j)
-            if len(answers) == 1:  # the usual case: the agent core validates it
-                out[j] = answers[0]
+            if len(answers) == 1:  # the usual case: the agent core checks it against its query
+                data = answers[0]
+                out[j] = Answer(wire.decode(data, wire.StateReply, run=self.run), len(payloads[j]), len(data))
             elif answers:  # a foreign queryable on the same key answers too: keep the valid reply
-                self._pick(j, payloads[j], answers, out, at_ns)
+                self._pick(j, queries[j], len(payloads[j]), answers, out, at_ns)
             if j not in out:
                 if refusal is not None:
                     raise NeighbourError(f"agent {self.id}: neighbour {j} refused the query: {refusal}", j)
@@ -96,9 +103,10 @@ class ZenohNet:
                 consolidation=self._zenoh.ConsolidationMode.NONE)
         return q
 
-    def _pick(self, j: int, query: bytes, answers: list[bytes], out: dict[int, bytes],
-              at_ns: int | None = None) -> None:
-        t_ns = wire.decode(query).t_ns if at_ns is None else at_ns  # type: ignore[attr-defined]
+    def _pick(self, j: int, query: wire.StateQuery, query_nbytes: int, answers: list[bytes],
+              out: dict[int, Answer], at_ns: int | None = None) -> None:
+        t_ns = query.t_ns if at_ns is None else at_ns
+        kept: bytes | None = None
         for data in answers:
             try:
                 r = wire.decode(data, wire.StateReply, run=self.run)
@@ -107,10 +115,11 @@ class ZenohNet:
             except WireError as exc:
                 log.warning(f"agent {self.id}: dropped a reply on agent {j}'s key: {exc}")
                 continue
-            if j in out and out[j] != data:
+            if kept is not None and kept != data:
                 raise AgentError(f"agent {self.id}: two different valid replies from neighbour {j} "
                                  f"(a foreign session answers on its key)")
-            out[j] = data
+            kept = data
+            out[j] = Answer(r, query_nbytes, len(data))
 
     def on_state_query(self, query) -> None:
         trace.mark("s0", self.id)
@@ -156,9 +165,9 @@ class ZenohNet:
         if isinstance(m, wire.Push):
             with self._cond:
                 seen = self._pushes.get((m.seq, j))
-                if seen is not None and seen != data:
+                if seen is not None and seen[0] != data:
                     self._conflict = f"two different pushes {m.seq} of agent {j}"
-                self._pushes[m.seq, j] = data
+                self._pushes[m.seq, j] = (data, m)
                 self._cond.notify_all()
             return
         with self._cond:
@@ -169,17 +178,17 @@ class ZenohNet:
             if m.t_ns < self._used.get(j, -1):   # under a network: a newer one is in use already
                 return
             seen = self._inbox.get(key)
-            if seen is not None and seen != data:
+            if seen is not None and seen[0] != data:
                 self._conflict = f"two different estimates of agent {j} for t = {m.t_ns} ns"
-            self._inbox[key] = data
+            self._inbox[key] = (data, m)
             self._cond.notify_all()
 
-    def publish(self, t_ns: int, payload: bytes) -> None:
+    def publish(self, t_ns: int, msg: wire.Estimate) -> None:
         assert self._publisher is not None
-        self._publisher.put(payload)
+        self._publisher.put(msg.encode())
 
     def collect(self, t_ns: int, senders: tuple[int, ...],
-                times: tuple[int, ...] | None = None) -> dict[int, bytes]:
+                times: tuple[int, ...] | None = None) -> dict[int, wire.Estimate]:
         want = dict(zip(senders, times)) if times is not None else dict.fromkeys(senders, t_ns)
         with self._cond:
             ok = self._cond.wait_for(
@@ -194,19 +203,19 @@ class ZenohNet:
                                      f"(dead or hung?)", missing[0])
             if times is None:
                 self._now = t_ns
-                return {j: self._inbox.pop((t_ns, j)) for j in senders}
+                return {j: self._inbox.pop((t_ns, j))[1] for j in senders}
             # under a network a publication may serve several checks; older ones never again
             for j in senders:
                 self._used[j] = want[j]
             for key in [k for k in self._inbox if k[0] < self._used.get(k[1], -1)]:
                 del self._inbox[key]
-            return {j: self._inbox[want[j], j] for j in senders}
+            return {j: self._inbox[want[j], j][1] for j in senders}
 
-    def push(self, seq: int, payload: bytes) -> None:
+    def push(self, seq: int, msg: wire.Push) -> None:
         assert self._publisher is not None
-        self._publisher.put(payload)
+        self._publisher.put(msg.encode())
 
-    def collect_pushes(self, wants: list[tuple[int, int]]) -> dict[tuple[int, int], bytes]:
+    def collect_pushes(self, wants: list[tuple[int, int]]) -> dict[tuple[int, int], wire.Push]:
         with self._cond:
             ok = self._cond.wait_for(
                 lambda: self._conflict is not None or all((s, j) in self._pushes for j, s in wants),
@@ -218,7 +227,7 @@ class ZenohNet:
                 raise NeighbourError(f"agent {self.id}: no push {missing[0][1]} of neighbour "
                                      f"{missing[0][0]} within {self.timeout:.3g} s (dead or hung?)",
                                      missing[0][0])
-            return {(j, s): self._pushes.pop((s, j)) for j, s in wants}
+            return {(j, s): self._pushes.pop((s, j))[1] for j, s in wants}
 
     def close(self) -> None:
         """Undeclare what this net declared; each on its own, so one failure does not keep the others."""

@@ -114,11 +114,8 @@ class EventRecord:
     ages_ns: tuple = ()
 
     def to_wire(self) -> list:
-        w = [self.t_ns, self.condition, self.p_norm, self.e_norm, self.eps_norm, self.next_ns,
-             self.details]
-        if self.t_sample_ns >= 0:
-            w += [self.t_sample_ns, [list(a) for a in self.ages_ns]]
-        return w
+        return event_wire(self.t_ns, self.condition, self.p_norm, self.e_norm, self.eps_norm,
+                          self.next_ns, self.details, self.t_sample_ns, self.ages_ns)
 
     @classmethod
     def from_wire(cls, agent: int, v: list) -> "EventRecord":
@@ -209,6 +206,28 @@ class MessageRecord:
                    int(r["bytes"]), int(r.get("arrival_ns", -1)), fate, bool(r.get("resent", False)))
 
 
+# The wire forms an agent reports, made without the records (an agent makes several per event).
+def event_wire(t_ns: int, condition: str, p_norm: float, e_norm: float, eps_norm: float,
+               next_ns: int = -1, details: dict | None = None, t_sample_ns: int = -1,
+               ages_ns: tuple = ()) -> list:
+    """The wire form of the `EventRecord` of these fields (its agent is the reporting one)."""
+    w = [t_ns, condition, p_norm, e_norm, eps_norm, next_ns, {} if details is None else details]
+    if t_sample_ns >= 0:
+        w += [t_sample_ns, [list(a) for a in ages_ns]]
+    return w
+
+
+def message_wire(t_ns: int, sender: int, receiver: int, kind: str, nbytes: int) -> list:
+    """The wire form of ``MessageRecord(t_ns, sender, receiver, kind, nbytes)`` (no fate: an
+    agent reports its messages as sent)."""
+    return [t_ns, sender, receiver, kind, nbytes]
+
+
+def sample_wire(t_ns: int, x: list, x_hat: list, z: list, p_held: list, eps: list) -> list:
+    """The wire form of ``Sample(t_ns, x, x_hat, z, p_held, eps)``."""
+    return [t_ns, x, x_hat, z, p_held, eps]
+
+
 @dataclass(frozen=True, slots=True)
 class Sample:
     """An agent's grid sample at ``t_ns`` (wire form only): its x, x_hat, z = x_hat - h, the p_i
@@ -222,7 +241,7 @@ class Sample:
     eps: list
 
     def to_wire(self) -> list:
-        return [self.t_ns, self.x, self.x_hat, self.z, self.p_held, self.eps]
+        return sample_wire(self.t_ns, self.x, self.x_hat, self.z, self.p_held, self.eps)
 
     @classmethod
     def from_wire(cls, v: list) -> "Sample":

@@ -5,9 +5,10 @@ Every command is answered with a `Report`; an error inside the agent becomes a R
 fails the run with that message instead of timing out.
 
 A command runs as a generator (`Runtime.steps`): it yields a `Collect` each time the agent needs
-its neighbours' publications of one monitoring check, and returns the encoded Report. A process
-answers each `Collect` from Zenoh at once (`Runtime.handle`); the in-process swarm steps all its
-agents' generators in lock-step, so both transports run this very code.
+its neighbours' publications of one monitoring check, and returns the Report. A process answers
+each `Collect` from Zenoh at once and encodes the Report (`Runtime.handle`); the in-process swarm
+steps all its agents' generators in lock-step and takes the Reports as they are, so both
+transports run this very code.
 """
 
 from __future__ import annotations
@@ -31,9 +32,13 @@ class Collect:
     times: tuple[int, ...] | None = None
 
 
-#: A running command: yields `Collect`, is sent the publications (sender -> payload), returns
-#: the encoded Report.
-Steps = Generator[Collect, dict, bytes]
+#: A running command: yields `Collect`, is sent the publications (sender -> `wire.Estimate`),
+#: returns the Report.
+Steps = Generator[Collect, dict, wire.Report]
+
+#: The messages an agent takes as commands.
+COMMANDS = (wire.Init, wire.Grant, wire.Schedule, wire.Window, wire.Finish, wire.Stop, wire.Fetch,
+            wire.Apply, wire.NetWindow, wire.PushStep, wire.ControlStep, wire.PlanStep)
 
 
 class Runtime:
@@ -47,8 +52,8 @@ class Runtime:
         self.stopped = False
 
     def handle(self, payload: bytes) -> bytes:
-        """Run one command to its end, collecting publications from the `Net` as they are
-        needed, and return the encoded Report (never raises for a bad command)."""
+        """Run the encoded command ``payload`` to its end, collecting publications from the `Net`
+        as they are needed, and return the encoded Report (never raises for a bad command)."""
         steps = self.steps(payload)
         try:
             need = next(steps)
@@ -60,15 +65,16 @@ class Runtime:
                 else:
                     need = steps.send(got)
         except StopIteration as stop:
-            return stop.value
+            report = stop.value
+        try:
+            return report.encode()
+        except Exception as exc:  # a value msgpack cannot encode: a bug, reported as one
+            return self._error(f"agent {self.agent_id}: internal error: {type(exc).__name__}: {exc}").encode()
 
     def steps(self, payload: bytes) -> Steps:
         """The command ``payload`` as a generator of the publications it waits for."""
         try:
-            cmd = wire.decode(payload, (wire.Init, wire.Grant, wire.Schedule, wire.Window,
-                                        wire.Finish, wire.Stop, wire.Fetch, wire.Apply,
-                                        wire.NetWindow, wire.PushStep, wire.ControlStep,
-                                        wire.PlanStep), run=self.run)
+            cmd = wire.decode(payload, COMMANDS, run=self.run)
             return (yield from self._dispatch(cmd))
         except NeighbourError as exc:
             return self._error(str(exc), exc.neighbour)
@@ -77,10 +83,10 @@ class Runtime:
         except Exception as exc:  # a bug: report it rather than hang the orchestrator
             return self._error(f"agent {self.agent_id}: internal error: {type(exc).__name__}: {exc}")
 
-    def _error(self, text: str, culprit: int = -1) -> bytes:
+    def _error(self, text: str, culprit: int = -1) -> wire.Report:
         if self.core is not None:
             return self.core.take_report(error=text, culprit=culprit)
-        return wire.Report(self.run, self.agent_id, text, culprit, -1, [], [], []).encode()
+        return wire.Report(self.run, self.agent_id, text, culprit, -1, [], [], [])
 
     def _need_core(self) -> AgentCore:
         if self.core is None:
@@ -97,7 +103,7 @@ class Runtime:
         if isinstance(cmd, wire.Stop):
             self.stopped = True
             return self.core.take_report() if self.core else wire.Report(
-                self.run, self.agent_id, None, -1, -1, [], [], []).encode()
+                self.run, self.agent_id, None, -1, -1, [], [], [])
         core = self._need_core()
         if isinstance(cmd, wire.Grant):
             core.grant(cmd.t_ns, cmd.cotriggered, self.net)

@@ -24,8 +24,15 @@ COND_58 = "58"
 
 
 def norm(v: np.ndarray) -> float:
-    """Euclidean norm of a vector (spectral norm is used for matrices elsewhere)."""
-    return math.sqrt(float(np.dot(v, v)))
+    """Euclidean norm of a vector (spectral norm is used for matrices elsewhere).
+
+    The square root of the BLAS dot product (`ndarray.dot`, as `np.dot` computes it at twice the
+    overhead): not ``math.hypot``, nor a Python sum of squares, which round differently."""
+    try:
+        return math.sqrt(v.dot(v))
+    except AttributeError:  # not an array
+        v = np.asarray(v)
+        return math.sqrt(v.dot(v))
 
 
 def combined_measurement(z_i: np.ndarray, neighbours: Iterable[tuple[float, np.ndarray]]) -> np.ndarray:
@@ -34,7 +41,7 @@ def combined_measurement(z_i: np.ndarray, neighbours: Iterable[tuple[float, np.n
     ``neighbours`` yields (w_ij, z_j) with z_j = x_hat_j - h_j; the sum runs in the order given,
     so callers pass neighbours sorted by id for a deterministic float result.
     """
-    p = np.zeros_like(z_i)
+    p = np.zeros(z_i.shape, z_i.dtype)   # as np.zeros_like, at a fifth of its overhead
     for w, z_j in neighbours:
         p += w * (z_j - z_i)
     return p
@@ -88,8 +95,12 @@ def et_check(p_now: np.ndarray, p_held: np.ndarray, eps_now: np.ndarray, eps_at_
 
 def clamp_neighbour(p_i: np.ndarray, p_j: np.ndarray, kappa: float) -> np.ndarray:
     """Clamp (50) applied to the vector: if ||p_j|| >= kappa ||p_i||, scale p_j to length kappa ||p_i||."""
+    return _clamp(p_j, kappa * norm(p_i))
+
+
+def _clamp(p_j: np.ndarray, limit: float) -> np.ndarray:
+    """p_j scaled to length ``limit`` if it is at least that long (and not zero)."""
     n_j = norm(p_j)
-    limit = kappa * norm(p_i)
     if n_j >= limit and n_j > 0.0:
         return p_j * (limit / n_j)
     return p_j
@@ -106,15 +117,18 @@ class StNorms:
 
 
 def phi_1(p_i: np.ndarray, eps_i: np.ndarray, neighbours: Iterable[tuple[float, np.ndarray, np.ndarray]],
-          kappa: float, nm: StNorms) -> float:
+          kappa: float, nm: StNorms, norm_p: float | None = None) -> float:
     """Phi_1 of (49)/(52): ||A|| ||p_i|| + sum_j w_ij (||aBB^TP|| ||p_i - p_j|| + ||G|| ||eps_i - eps_j||).
 
     ``neighbours`` yields (w_ij, p_j, eps_j): p_j as j holds it in its control, clamped by (50),
-    and eps_j at its current value (docs/paper.md, "What a neighbour reports").
+    and eps_j at its current value (docs/paper.md, "What a neighbour reports"). ``norm_p``:
+    ||p_i|| when the caller has it already.
     """
-    total = nm.norm_A * norm(p_i)
+    n_i = norm(p_i) if norm_p is None else norm_p
+    total = nm.norm_A * n_i
+    limit = kappa * n_i
     for w, p_j, eps_j in neighbours:
-        pj = clamp_neighbour(p_i, p_j, kappa)
+        pj = _clamp(p_j, limit)
         total += w * (nm.norm_aBBP * norm(p_i - pj) + nm.norm_G * norm(eps_i - eps_j))
     return total
 

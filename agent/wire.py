@@ -7,13 +7,19 @@ Zenoh transports compute bit-identical results.
 
 Agent-to-agent kinds (counted as messages): `StateQuery`, `StateReply`, `Estimate`.
 Orchestrator commands and their `Report` are control traffic, counted apart.
+
+A message object built in this process (the in-process transport hands objects over, not bytes)
+needs no decoding; `check_finite` raises for it the one `WireError` our own code can cause, a
+non-finite float, exactly as `decode` would for its bytes.
 """
 
 from __future__ import annotations
 
 import math
+import operator
+import threading
 from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import msgpack
 
@@ -28,7 +34,7 @@ PHASE_SCHEDULE = 1
 
 
 def _floats(v: Any) -> bool:
-    return (type(v) is list and len(v) <= 4096 and all(type(x) is float for x in v)
+    return (type(v) is list and len(v) <= 4096 and list(map(type, v)).count(float) == len(v)
             and all(map(math.isfinite, v)))
 
 
@@ -62,16 +68,37 @@ class Message:
     SPEC: ClassVar[tuple[str, ...]]
 
     def encode(self) -> bytes:
-        # packb makes a fresh Packer: a shared one is not thread-safe (an agent encodes in its
-        # main thread and in Zenoh's callback threads at once)
-        return msgpack.packb([self.TAG, *(getattr(self, name) for name in _NAMES[self.TAG])],
-                             use_bin_type=True)
+        return _packer().pack([self.TAG, *_VALUES[self.TAG](self)])
 
 
 _REGISTRY: dict[int, type[Message]] = {}
 _NAMES: dict[int, tuple[str, ...]] = {}
+_VALUES: dict[int, Callable[[Any], tuple]] = {}        # tag -> the field values of a message, in order
+_FLOAT_FIELDS: dict[int, Callable[[Any], tuple]] = {}  # tag -> its float and float-list fields
 _VALIDATORS: dict[int, tuple[tuple[str, str, Any], ...]] = {}
+_OKS: dict[int, tuple[Callable[[Any], bool], ...]] = {}   # tag -> the validators alone, in order
 _unpack = msgpack.unpackb
+_local = threading.local()
+
+
+def _packer() -> msgpack.Packer:
+    """This thread's Packer: one made per message cost a third of an encode, and a shared one
+    is not thread-safe (an agent encodes in its main thread and in Zenoh's callback threads)."""
+    try:
+        return _local.packer
+    except AttributeError:
+        p = _local.packer = msgpack.Packer(use_bin_type=True)
+        return p
+
+
+def _getter(names: tuple[str, ...]) -> Callable[[Any], tuple]:
+    """The values of ``names`` of an object, as a tuple (also for one name, or none)."""
+    if len(names) > 1:
+        return operator.attrgetter(*names)
+    if names:
+        one = operator.attrgetter(names[0])
+        return lambda m: (one(m),)
+    return lambda m: ()
 
 
 def _register(cls: type[Message]) -> type[Message]:
@@ -80,7 +107,10 @@ def _register(cls: type[Message]) -> type[Message]:
     assert len(cls.SPEC) == len(names), cls
     _REGISTRY[cls.TAG] = cls
     _NAMES[cls.TAG] = names
+    _VALUES[cls.TAG] = _getter(names)
+    _FLOAT_FIELDS[cls.TAG] = _getter(tuple(n for n, k in zip(names, cls.SPEC) if k in ("float", "floats")))
     _VALIDATORS[cls.TAG] = tuple((n, k, _CHECKS[k]) for n, k in zip(names, cls.SPEC))
+    _OKS[cls.TAG] = tuple(_CHECKS[k] for k in cls.SPEC)
     return cls
 
 
@@ -331,19 +361,68 @@ def decode(data: bytes, expected: type[Message] | tuple[type[Message], ...] | No
     cls = _REGISTRY.get(obj[0])
     if cls is None:
         raise WireError(f"unknown message tag {obj[0]}")
-    if expected is not None:
+    if expected is not None and cls is not expected:
         exp = expected if isinstance(expected, tuple) else (expected,)
         if cls not in exp:
             names = ", ".join(c.__name__ for c in exp)
             raise WireError(f"got a {cls.__name__}; expected {names}")
     values = obj[1:]
-    checks = _VALIDATORS[obj[0]]
-    if len(values) != len(checks):
-        raise WireError(f"{cls.__name__} has {len(values)} fields; expected {len(checks)}")
-    for (name, kind, ok), v in zip(checks, values):
-        if not ok(v):
-            raise WireError(f"{cls.__name__}.{name} = {str(v)[:60]!r}: expected {kind}")
+    _validate(cls, values)
     msg = cls(*values)
     if run is not None and getattr(msg, "run", run) != run:
         raise WireError(f"{cls.__name__} is for run {msg.run!r}; this is run {run!r}")  # type: ignore[attr-defined]
     return msg
+
+
+def _validate(cls: type[Message], values: list | tuple) -> None:
+    """Every field of a ``cls`` message against its SPEC: the checks of `decode`."""
+    oks = _OKS[cls.TAG]
+    if len(values) != len(oks):
+        raise WireError(f"{cls.__name__} has {len(values)} fields; expected {len(oks)}")
+    if all(map(operator.call, oks, values)):   # the usual case, without a Python loop
+        return
+    for (name, kind, ok), v in zip(_VALIDATORS[cls.TAG], values):
+        if not ok(v):
+            raise WireError(f"{cls.__name__}.{name} = {str(v)[:60]!r}: expected {kind}")
+
+
+_SIZES: dict[tuple, int] = {}
+
+
+def encoded_size(msg: Message) -> int:
+    """``len(msg.encode())``, without encoding the agent-to-agent messages each time.
+
+    The length of a msgpack encoding depends on the value of a non-negative int only through
+    its bit length (the encoding steps at 2^7, 2^8, 2^16, 2^32), and not at all on the value of
+    a float (always float64, 9 bytes); so a `StateQuery`, `StateReply` or `Estimate` of the same
+    run, agents, vector lengths and bit length of ``t_ns`` has the same size, encoded once.
+    Other kinds are encoded."""
+    tag = msg.TAG
+    if tag == StateQuery.TAG:
+        key: tuple = (tag, msg.run, msg.t_ns.bit_length(), msg.sender, msg.target, msg.phase)  # type: ignore[attr-defined]
+    elif tag == StateReply.TAG:
+        key = (tag, msg.run, msg.t_ns.bit_length(), msg.sender, len(msg.x_hat), len(msg.eps),  # type: ignore[attr-defined]
+               len(msg.p))  # type: ignore[attr-defined]
+    elif tag == Estimate.TAG:
+        key = (tag, msg.run, msg.t_ns.bit_length(), msg.sender, len(msg.x_hat))  # type: ignore[attr-defined]
+    else:
+        return len(msg.encode())
+    n = _SIZES.get(key)
+    if n is None:
+        if len(_SIZES) >= 65536:
+            _SIZES.clear()
+        n = _SIZES[key] = len(msg.encode())
+    return n
+
+
+def check_finite(msg: Message) -> None:
+    """Raise the `WireError` that `decode` would raise for ``msg``'s bytes when one of its floats
+    is not finite. For messages built in this process from floats (its other fields are right by
+    construction): a non-finite value, e.g. of a diverging run, is then caught where a process
+    catches it, with the same error."""
+    vals = _FLOAT_FIELDS[msg.TAG](msg)
+    total = 0.0
+    for v in vals:
+        total += sum(v) if type(v) is list else v
+    if not math.isfinite(total):  # some value is not finite, or the sum overflowed: look closer
+        _validate(type(msg), _VALUES[msg.TAG](msg))

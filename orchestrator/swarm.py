@@ -4,11 +4,14 @@ Two transports run the very same agent code (`agent.runtime.Runtime` over `agent
 
 - `ZenohSwarm`: one OS process per agent (``python -m agent``), Zenoh queries for commands and
   between agents, an embedded router on a free port of 127.0.0.1 (or ``connect`` to one).
-- `InProcessSwarm`: the agents as objects in this process, direct calls instead of Zenoh, and the
-  same msgpack bytes on the "wire", so message sizes and results are identical.
+- `InProcessSwarm`: the agents as objects in this process, direct calls instead of Zenoh: the
+  message objects themselves are handed over (nothing to decode: this process built them), with
+  the sizes of their msgpack encodings in the records, so message sizes and results are identical.
 
 `command` takes the commands of one instant, runs them (concurrently over Zenoh), and returns
-every agent's decoded `Report`; any agent error, death or silence raises `RunError`.
+every agent's decoded `Report`; any agent error, death or silence raises `RunError`. `submit` and
+`collect` are the same without the barrier (parallel grants): commands go out at once, and
+reports are taken as they come back.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import Any, Callable, Protocol
 
 from agent import keys, wire
 from agent.config import AgentConfig
+from agent.core import Answer
 from agent.errors import AgentError, NeighbourError
 from agent.runtime import Collect, Runtime
 from agent import trace
@@ -54,11 +58,48 @@ class Swarm(Protocol):
     def close(self) -> None: ...
 
 
+class Pipelined(Protocol):
+    """A swarm that also takes commands without waiting (`ZenohSwarm`): `submit` sends them,
+    `collect` waits until at least one is answered and returns the reports that have come."""
+
+    run: str
+
+    def submit(self, commands: dict[int, bytes], what: str) -> None: ...
+
+    def collect(self) -> dict[int, wire.Report]: ...
+
+
+class _Synchronous:
+    """`Pipelined` over a swarm that has only `command`: each submit runs at once."""
+
+    def __init__(self, swarm: Swarm) -> None:
+        self.swarm = swarm
+        self.run = swarm.run
+        self._done: dict[int, wire.Report] = {}
+
+    def submit(self, commands: dict[int, bytes], what: str) -> None:
+        self._done.update(self.swarm.command(commands, what))
+
+    def collect(self) -> dict[int, wire.Report]:
+        out, self._done = self._done, {}
+        return out
+
+
+def pipelined(swarm: Swarm) -> Pipelined:
+    """``swarm`` itself when it takes commands without waiting, else a synchronous stand-in."""
+    return swarm if hasattr(swarm, "submit") and hasattr(swarm, "collect") else _Synchronous(swarm)  # type: ignore[return-value]
+
+
 def _decode_report(agent: int, data: bytes, run: str, what: str) -> wire.Report:
     try:
         rep = wire.decode(data, wire.Report, run=run)
     except AgentError as exc:
         raise RunError(f"agent {agent} answered {what} with a malformed report: {exc}") from None
+    return _check_report(agent, rep, what)
+
+
+def _check_report(agent: int, rep: wire.Report, what: str) -> wire.Report:
+    """``rep`` if it is agent ``agent``'s and tells no error; else the `RunError` it tells."""
     if rep.agent != agent:
         raise RunError(f"agent {agent}'s report claims to be from agent {rep.agent}")
     if rep.error:
@@ -73,29 +114,32 @@ def _decode_report(agent: int, data: bytes, run: str, what: str) -> wire.Report:
 # --------------------------------------------------------------------------- in-process
 class _InProcessNet:
     """An agent's neighbours in this process: queries are direct calls of the neighbour's core,
-    publications go to the swarm's mailbox; the bytes are the Zenoh ones."""
+    publications go to the swarm's mailbox; the messages are handed over as objects, and the
+    sizes recorded are those of their Zenoh payloads."""
 
     def __init__(self, swarm: "InProcessSwarm", agent_id: int) -> None:
         self.swarm = swarm
         self.id = agent_id
 
-    def query(self, payloads: dict[int, bytes],
-              meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, bytes]:
+    def query(self, queries: dict[int, wire.StateQuery],
+              meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, Answer]:
         if meanwhile is not None:
             meanwhile()
         out = {}
-        for j, p in payloads.items():
-            core = self.swarm.runtimes[j].core
+        runtimes = self.swarm.runtimes
+        for j, q in queries.items():
+            core = runtimes[j].core
             if core is None:
                 raise NeighbourError(f"agent {j} is not initialised", j)
-            out[j] = core.serve(p, at_ns)
+            r = core.answer(q, at_ns)
+            out[j] = Answer(r, wire.encoded_size(q), wire.encoded_size(r))
         return out
 
-    def publish(self, t_ns: int, payload: bytes) -> None:
-        self.swarm.mailbox[t_ns, self.id] = payload
+    def publish(self, t_ns: int, msg: wire.Estimate) -> None:
+        self.swarm.mailbox[t_ns, self.id] = msg
 
     def collect(self, t_ns: int, senders: tuple[int, ...],
-                times: tuple[int, ...] | None = None) -> dict[int, bytes]:
+                times: tuple[int, ...] | None = None) -> dict[int, wire.Estimate]:
         box = self.swarm.mailbox
         want = dict(zip(senders, times)) if times is not None else dict.fromkeys(senders, t_ns)
         missing = [j for j in senders if (want[j], j) not in box]
@@ -107,10 +151,10 @@ class _InProcessNet:
                 self.swarm.used[self.id, j] = want[j]
         return {j: box[want[j], j] for j in senders}
 
-    def push(self, seq: int, payload: bytes) -> None:
-        self.swarm.pushbox[seq, self.id] = payload
+    def push(self, seq: int, msg: wire.Push) -> None:
+        self.swarm.pushbox[seq, self.id] = msg
 
-    def collect_pushes(self, wants: list[tuple[int, int]]) -> dict[tuple[int, int], bytes]:
+    def collect_pushes(self, wants: list[tuple[int, int]]) -> dict[tuple[int, int], wire.Push]:
         box = self.swarm.pushbox
         missing = [(j, s) for j, s in wants if (s, j) not in box]
         if missing:
@@ -131,10 +175,10 @@ class InProcessSwarm:
     def __init__(self, run: str | None = None) -> None:
         self.run = run or new_run_id()
         self.runtimes: dict[int, Runtime] = {}
-        self.mailbox: dict[tuple[int, int], bytes] = {}   # (t_ns, sender) -> publication
+        self.mailbox: dict[tuple[int, int], wire.Estimate] = {}   # (t_ns, sender) -> publication
         # under a network: (receiver, sender) -> the newest publication the receiver used
         self.used: dict[tuple[int, int], int] = {}
-        self.pushbox: dict[tuple[int, int], bytes] = {}   # (seq, sender) -> push (predictive rules)
+        self.pushbox: dict[tuple[int, int], wire.Push] = {}   # (seq, sender) -> push (predictive rules)
 
     def start(self, configs: list[AgentConfig]) -> None:
         for cfg in configs:
@@ -144,7 +188,7 @@ class InProcessSwarm:
     def command(self, commands: dict[int, bytes], what: str) -> dict[int, wire.Report]:
         running = {i: self.runtimes[i].steps(commands[i]) for i in sorted(commands)}
         sends: dict[int, Any] = dict.fromkeys(running)
-        out: dict[int, bytes] = {}
+        out: dict[int, wire.Report] = {}
         while running:
             waiting: dict[int, Collect] = {}
             for i, steps in running.items():
@@ -167,7 +211,7 @@ class InProcessSwarm:
                      for j, rt in self.runtimes.items() if rt.core is not None}
             for key in [k for k in self.mailbox if k[0] < floor.get(k[1], -1)]:
                 del self.mailbox[key]
-        return {i: _decode_report(i, out[i], self.run, what) for i in sorted(out)}
+        return {i: _check_report(i, out[i], what) for i in sorted(out)}
 
     def close(self) -> None:
         self.runtimes.clear()
@@ -175,7 +219,7 @@ class InProcessSwarm:
         self.pushbox.clear()
 
 
-def _throw(steps: Any, exc: BaseException) -> bytes:
+def _throw(steps: Any, exc: BaseException) -> wire.Report:
     """Hand ``exc`` to a running command; it answers with its error report."""
     try:
         steps.throw(exc)
@@ -223,6 +267,9 @@ class ZenohSwarm:
         self._events: queue.SimpleQueue | None = None
         self._declared: list = []
         self._queriers: dict[int, Any] = {}
+        self._pipe: queue.SimpleQueue | None = None        # pipelined commands' answers
+        self._outstanding: dict[int, tuple] = {}           # agent -> (key, what, deadline, problem)
+        self._sent = 0
         self._hostdir: hosts.HostDirectory | None = None   # which host command started which agents
         self._launcher_gone: str | None = None             # why the agent launcher died, if it did
 
@@ -420,7 +467,7 @@ class ZenohSwarm:
             return self._wait(commands, events, what, timeout)
         finally:
             with self._alive_cond:
-                self._events = None
+                self._events = self._pipe   # pipelined commands still out hear of losses again
 
     def _querier(self, i: int):
         """The declared querier of agent i's command key (a `session.get` declares one per call)."""
@@ -465,21 +512,98 @@ class ZenohSwarm:
                 except RunError as exc:
                     problems[i] = exc
         for i in sorted(set(commands) - set(reports)):
-            if i in problems:
-                raise problems[i]
-            p = self.procs.get(i)
-            if p is not None:  # its query ended: if that was its death, say so, not "hung"
-                try:
-                    p.wait(0.5)
-                except subprocess.TimeoutExpired:
-                    pass
-            elif self.launcher == "none":  # on another host: its query ends as its link expires,
-                with self._alive_cond:     # just before its token goes; say so, not "hung"
-                    self._alive_cond.wait_for(lambda: i not in self._alive, 0.5)
-                    if i not in self._alive:
-                        raise self._lost_error(i, what)
-            self._check_procs(what)
-            raise RunError(f"agent {i} did not answer {what} within {timeout} s (hung?)", agent=i)
+            self._unanswered(i, what, timeout, problems.get(i))
+        return reports
+
+    def _unanswered(self, i: int, what: str, timeout: float, problem: RunError | None) -> None:
+        """Agent i's query ended without a valid report: raise why."""
+        if problem is not None:
+            raise problem
+        p = self.procs.get(i)
+        if p is not None:  # its query ended: if that was its death, say so, not "hung"
+            try:
+                p.wait(0.5)
+            except subprocess.TimeoutExpired:
+                pass
+        elif self.launcher == "none":  # on another host: its query ends as its link expires,
+            with self._alive_cond:     # just before its token goes; say so, not "hung"
+                self._alive_cond.wait_for(lambda: i not in self._alive, 0.5)
+                if i not in self._alive:
+                    raise self._lost_error(i, what)
+        self._check_procs(what)
+        raise RunError(f"agent {i} did not answer {what} within {timeout} s (hung?)", agent=i)
+
+    # -- pipelined commands: submit some, collect the reports as they come
+    def submit(self, commands: dict[int, bytes], what: str) -> None:
+        """Send ``commands`` (to agents with none outstanding) without waiting; `collect` gets
+        their reports as they come back."""
+        import zenoh
+
+        assert self.session is not None
+        if self._pipe is None:
+            self._pipe = queue.SimpleQueue()
+            self._outstanding = {}
+        pipe = self._pipe
+        with self._alive_cond:
+            if self._lost:
+                raise self._lost_error(self._lost[0], what)
+            if self._launcher_gone is not None:
+                self._check_procs(what)
+            self._events = pipe
+        for i, p in commands.items():
+            self._sent += 1
+            key = (i, self._sent)
+            self._outstanding[i] = (key, what, time.monotonic() + self.timeout + 1.0, None)
+            handler = zenoh.handlers.Callback(
+                _on_reply(pipe, key), drop=lambda key=key: pipe.put(("done", key, None)), indirect=False)
+            self._querier(i).get(handler, payload=p)
+
+    def collect(self) -> dict[int, wire.Report]:
+        """Wait until at least one submitted command is answered; the reports that have come."""
+        pipe, out = self._pipe, self._outstanding
+        assert pipe is not None and out, "collect with nothing submitted"
+        reports: dict[int, wire.Report] = {}
+        block = True
+        while True:
+            try:
+                kind, key, data = pipe.get(timeout=self.POLL_S) if block else pipe.get_nowait()
+            except queue.Empty:
+                if reports:
+                    break
+                what = next(iter(out.values()))[1]
+                self._check_procs(what)
+                with self._alive_cond:
+                    if self._lost:
+                        raise self._lost_error(self._lost[0], what)
+                now = time.monotonic()
+                for i, (_, w, deadline, _) in sorted(out.items()):
+                    if now > deadline:
+                        raise RunError(f"agent {i} did not answer {w} within {self.timeout} s "
+                                       f"(hung?)", agent=i)
+                continue
+            if kind == "launcher":
+                self._check_procs(next(iter(out.values()))[1])
+                continue
+            if kind == "lost":
+                entry = out.get(key)
+                raise self._lost_error(key, entry[1] if entry else next(iter(out.values()))[1])
+            i = key[0]
+            entry = out.get(i)
+            if entry is None or entry[0] != key:   # an earlier command's end, or a second answer
+                continue
+            if kind == "done":
+                self._unanswered(i, entry[1], self.timeout, entry[3])
+            elif data is not None:
+                try:  # a foreign queryable on the same key may answer too: keep the valid report
+                    reports[i] = _decode_report(i, data, self.run, entry[1])
+                    del out[i]
+                    block = False
+                except RunError as exc:
+                    out[i] = (*entry[:3], exc)
+        if not out:
+            with self._alive_cond:
+                self._events = None
+            self._pipe = None
         return reports
 
     def close(self) -> None:
@@ -529,7 +653,7 @@ class ZenohSwarm:
             self.session = None
 
 
-def _on_reply(events: queue.SimpleQueue, i: int) -> Callable[[Any], None]:
+def _on_reply(events: queue.SimpleQueue, i: Any) -> Callable[[Any], None]:
     def on_reply(r: Any) -> None:
         trace.mark("ocb", i)
         events.put(("reply", i, r.ok.payload.to_bytes() if r.ok is not None else None))

@@ -96,12 +96,29 @@ def test_state_in_segment_matches_tight_ode_reference_with_the_papers_v() -> Non
 
 def test_cache_returns_the_same_maps() -> None:
     prop = Propagator(A, B, C, G, cache_size=2)
-    a = prop.transition(100)
-    assert prop.transition(100) is a
-    prop.transition(200)
-    prop.transition(300)
-    assert prop.transition(100) is not a  # evicted, recomputed
-    np.testing.assert_array_equal(prop.transition(100), a)
+    a = prop.transition(100_000)
+    assert prop.transition(100_000) is a
+    prop.transition(200_000)
+    prop.transition(300_000)
+    assert prop.transition(100_000) is not a  # evicted, recomputed
+    np.testing.assert_array_equal(prop.transition(100_000), a)
+
+
+@pytest.mark.parametrize("dt_ns", [1, 63, 64, 65, 4_095, 4_096, 4_097, 262_143, 987_654, 123_456_789])
+def test_kept_low_products_give_the_very_same_map(dt_ns: int) -> None:
+    """The kept product of the two lowest digits changes no bit: the map equals the plain product
+    of the digit maps, lowest place first."""
+    prop = Propagator(A, B, C, G)
+    F, place, rest = None, 0, dt_ns
+    while rest:
+        if rest & 63:
+            D = prop._digit(place, rest & 63)
+            F = D if F is None else F @ D
+        rest >>= 6
+        place += 1
+    for _ in range(2):  # computed, then from the kept products (another propagator, same M)
+        assert np.array_equal(prop.transition(dt_ns), F)
+        prop = Propagator(A, B, C, G)
 
 
 @pytest.mark.parametrize("dt_ns", [63, 64, 4_095, 262_144, 123_456_789, 2**31 + 5])

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from agent.errors import ExpressionError
-from agent.expressions import FUNCTIONS, MAX_LENGTH, parse, parse_vector
+from agent.expressions import FUNCTIONS, MAX_LENGTH, bind_all, parse, parse_vector
 
 POINTS = [(0.0, 1, 8), (0.37, 3, 8), (1.5, 8, 8), (-2.25, 5, 16), (12.0, 2, 3)]
 
@@ -204,3 +204,53 @@ def test_to_sympy_walks_the_tree():
         to_sympy(parse("t/0"))
     d = derive_h_dot(parse("t**2 * sin(t)"))
     assert d.evaluate(0.5, 1, 1) == pytest.approx(2 * 0.5 * math.sin(0.5) + 0.25 * math.cos(0.5))
+
+
+@pytest.mark.parametrize("text", ["cos(t - 2)", "sin(3 - t)", "exp(t * 2)", "log(2 * t)", "sqrt(t / 4)",
+                                  "atan(4 / t)", "tan(t + i)", "cosh(N - t)", "5*cos(t + (i-1)*pi/4)"])
+def test_bound_calls_of_linear_arguments(text):
+    """A call of ``t op c`` bound as one closure: the floats and the errors of `evaluate`."""
+    expr = parse(text)
+    for t, i, N in POINTS + [(0.0, 2, 8), (-1.0, 2, 8)]:
+        try:
+            want = expr.evaluate(t, i, N)
+        except ExpressionError as exc:
+            with pytest.raises(ExpressionError) as info:
+                expr.bind(i, N)(t)
+            assert str(info.value) == str(exc)
+            continue
+        assert expr.bind(i, N)(t) == want
+
+
+def test_bind_all_gives_the_values_and_errors_of_each_component():
+    exprs = tuple(parse(s) for s in ("5*cos(t + (i-1)*pi/4)", "5*sin(t + (i-1)*pi/4)", "-5*cos(t + (i-1)*pi/4)"))
+    for t, i, N in POINTS:
+        assert bind_all(exprs, i, N)(t) == [e.evaluate(t, i, N) for e in exprs]
+    # the sum of the values overflows, each is finite: no error
+    big = tuple(parse(s) for s in ("1e308 + t", "1e308 + t"))
+    assert bind_all(big, 1, 1)(0.0) == [1e308, 1e308]
+    # the first component that fails, in order, names the error
+    bad = tuple(parse(s) for s in ("t", "1/t", "log(t)"))
+    with pytest.raises(ExpressionError) as info:
+        bind_all(bad, 2, 8)(0.0)
+    with pytest.raises(ExpressionError) as one:
+        bad[1].evaluate(0.0, 2, 8)
+    assert str(info.value) == str(one.value)
+    inf = tuple(parse(s) for s in ("t", "t * 1e300 * 1e300", "log(t)"))
+    with pytest.raises(ExpressionError, match="not finite"):
+        bind_all(inf, 2, 8)(1000.0)
+
+
+def test_formation_cache_gives_the_bound_values_read_only_and_shared():
+    from agent.formation import Formation
+
+    texts = ("5*cos(t + (i-1)*pi/4)", "5*sin(t + (i-1)*pi/4)", "-5*cos(t + (i-1)*pi/4)")
+    f = Formation.shared(texts, 8)
+    assert Formation.shared(list(texts), 8) is f      # one per (expressions, N) in a process
+    assert Formation.shared(texts, 9) is not f
+    for i, t_ns in [(1, 0), (3, 123_456_789), (8, 1_500_000_000)]:
+        h = f.h(i, t_ns)
+        assert h.tolist() == [parse(s).bind(i, 8)(t_ns / 1e9) for s in texts]
+        assert f.h(i, t_ns) is h                        # cached
+        with pytest.raises(ValueError):
+            h[0] = 0.0                                  # shared: read-only

@@ -74,3 +74,26 @@ def test_step_in_ns_is_floored_positive_and_capped() -> None:
     assert trg.seconds_to_step_ns(1e-12, 10**9) == 1
     assert trg.seconds_to_step_ns(math.inf, 10**9) == 10**9
     assert trg.seconds_to_step_ns(5.0, 10**9) == 10**9
+
+
+def test_norm_is_the_square_root_of_the_blas_dot_product() -> None:
+    """`norm` is the very float math.sqrt(np.dot(v, v)) gives (arrays and lists alike)."""
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        v = rng.standard_normal(3) * 10.0 ** rng.integers(-8, 8)
+        assert trg.norm(v) == math.sqrt(float(np.dot(v, v)))
+        assert trg.norm(v.tolist()) == trg.norm(v)
+
+
+def test_phi_1_with_the_norm_given_is_the_same_float() -> None:
+    rng = np.random.default_rng(4)
+    nm = trg.StNorms(norm_A=2.0, norm_AGC=3.0, norm_aBBP=10.0, norm_G=4.0)
+    for _ in range(200):
+        p_i, eps_i = rng.standard_normal(3), rng.standard_normal(1)
+        nbrs = [(1.0, rng.standard_normal(3) * 5, rng.standard_normal(1)) for _ in range(3)]
+        want = nm.norm_A * trg.norm(p_i)   # (49) term by term, in order
+        for w, p_j, e_j in nbrs:
+            pj = trg.clamp_neighbour(p_i, p_j, 3.0)
+            want += w * (nm.norm_aBBP * trg.norm(p_i - pj) + nm.norm_G * trg.norm(eps_i - e_j))
+        assert trg.phi_1(p_i, eps_i, nbrs, 3.0, nm) == want
+        assert trg.phi_1(p_i, eps_i, nbrs, 3.0, nm, norm_p=trg.norm(p_i)) == want

@@ -18,9 +18,9 @@ def st_norms(cfg: AgentConfig) -> trg.StNorms:
 
 def phi1_T1(cfg: AgentConfig, norms: trg.StNorms, ctx: EventContext) -> tuple[float, float, float]:
     """(Phi_1 (49) with clamp (50), ||p_i||, T1 (56)) at an event: what both self-triggered rules use."""
-    phi1 = trg.phi_1(ctx.p, ctx.eps, ((w, p_j, e_j) for _, w, p_j, e_j in ctx.neighbours),
-                     cfg.kappa, norms)
     n_p = trg.norm(ctx.p)
+    phi1 = trg.phi_1(ctx.p, ctx.eps, [(w, p_j, e_j) for _, w, p_j, e_j in ctx.neighbours],
+                     cfg.kappa, norms, norm_p=n_p)
     return phi1, n_p, trg.st_T1(n_p, phi1, cfg.mu_e, cfg.norm_A)
 
 
