@@ -6,7 +6,8 @@ p_j of their neighbours that sampled too).
 
 In conservative parallel rounds (`parallel_loop`, the default): a round grants at once every
 agent i whose pending instant t_i comes no later than those of all its neighbours, and whose
-neighbours due at t_i are granted too. Such events cannot change one another's results: an
+neighbours due at t_i are granted too; rounds overlap (no barrier): as soon as reports come back,
+the agents that now qualify are granted, the agents still running and their neighbours waiting. Such events cannot change one another's results: an
 event of agent i reads the states of its neighbours at t_i, and no neighbour has an event
 before t_i that is still to run; two neighbours are in one round only at one instant, where the
 same-instant rule orders them as it does sequentially. Chandy and Misra's conservative
@@ -23,7 +24,7 @@ from agent import wire
 
 from .clock import Clock
 from .errors import RunError
-from .swarm import Swarm
+from .swarm import Swarm, pipelined
 
 Nbrs = dict[int, tuple[tuple[int, float], ...]]
 
@@ -70,12 +71,27 @@ def sequential_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable) ->
 
 
 def parallel_batch(pending: dict[int, int], adj: dict[int, tuple[int, ...]],
-                   horizon_ns: int) -> list[int]:
+                   horizon_ns: int, busy: set[int] | frozenset[int] = frozenset(),
+                   among: set[int] | None = None) -> list[int]:
     """The agents a conservative round grants: i with t_i = ``pending[i]`` before the horizon,
     no neighbour pending before t_i, and every neighbour pending at t_i in the round too.
-    In agent-id order; never empty while an instant is pending (the earliest ones qualify)."""
-    ok = {i for i, t in pending.items()
-          if t < horizon_ns and all(pending[j] >= t for j in adj[i])}
+    In agent-id order; never empty while an instant is pending and nothing is ``busy`` (the
+    earliest ones qualify). ``busy``: agents granted whose reports have not come back (their
+    next instants are not known): neither they nor their neighbours qualify. ``among``: look
+    only at these agents (and their same-instant neighbours): those whose neighbourhood changed
+    since every agent that qualified was granted."""
+    pool = set(pending) if among is None else set(among)
+    todo = list(pool)
+    while todo:  # same-instant neighbours go together: look at them too
+        i = todo.pop()
+        t = pending[i]
+        for j in adj[i]:
+            if pending[j] == t and j not in pool:
+                pool.add(j)
+                todo.append(j)
+    ok = {i for i in pool
+          if (t := pending[i]) < horizon_ns and i not in busy
+          and all(pending[j] >= t and j not in busy for j in adj[i])}
     changed = True
     while changed:  # a same-instant neighbour left out takes its neighbours at that instant along
         changed = False
@@ -88,23 +104,98 @@ def parallel_batch(pending: dict[int, int], adj: dict[int, tuple[int, ...]],
 
 
 def parallel_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable) -> int:
-    """Grant in conservative parallel rounds (`parallel_batch`) until every agent's next
-    instant is at or past the horizon. Returns the number of rounds."""
+    """Conservative grants without a barrier between rounds: whenever reports come back, every
+    agent that now qualifies (`parallel_batch`, the agents still running counted as busy) is
+    granted at once, so the cores stay busy while slow events finish. A group of same-instant
+    neighbours is one job: its Grants, then its Schedules. A swarm without ``submit`` and
+    ``collect`` (`orchestrator.swarm.Pipelined`) runs each batch at once. Returns the number of
+    grant batches sent (the rounds)."""
+    pipe = pipelined(swarm)
     adj = {i: tuple(j for j, _ in nbrs[i]) for i in nbrs}
     pending = dict.fromkeys(sorted(nbrs), 0)
     horizon = clock.horizon_ns
-    rounds = 0
+    busy: dict[int, int] = {}                        # agent -> its job
+    jobs: dict[int, dict] = {}                       # job -> {"due", "cot", "phase", "got"}
+    job_ids = 0
+    batches = 0
+    changed: set[int] | None = None   # whose neighbourhood changed (None: everyone's, at first)
     while True:
-        batch = parallel_batch(pending, adj, horizon)
-        if not batch:
-            return rounds
-        rounds += 1
-        due = {i: pending[i] for i in batch}
-        cot = {i: [j for j in adj[i] if j in due and due[j] == due[i]] for i in batch}
-        lo, hi = min(due.values()), max(due.values())
-        what = f"at t = {lo} ns" if lo == hi else f"of a round at t = {lo}..{hi} ns"
-        reports = grant_round(swarm, due, cot, what)
-        absorb(reports)
-        for i in batch:
-            pending[i] = reports[i].next_ns
-        clock.advance(min(pending.values()))
+        batch = parallel_batch(pending, adj, horizon, set(busy), changed)
+        if batch:
+            batches += 1
+            due = {i: pending[i] for i in batch}
+            cot = {i: [j for j in adj[i] if j in due and due[j] == due[i]] for i in batch}
+            for group in _groups(batch, cot):
+                job_ids += 1
+                jobs[job_ids] = {"due": {i: due[i] for i in group}, "cot": {i: cot[i] for i in group},
+                                 "phase": "grant", "got": {}}
+                for i in group:
+                    busy[i] = job_ids
+            pipe.submit({i: wire.Grant(swarm.run, due[i], cot[i]).encode() for i in batch},
+                         _what("Grant", due))
+        elif not busy:
+            return batches
+        done: dict[int, wire.Report] = {}
+        for i, rep in pipe.collect().items():
+            jid = busy[i]
+            job = jobs[jid]
+            got = job["got"]
+            if i in got:     # its Schedule's report: the two parts joined, in order
+                a = got[i]
+                rep = wire.Report(a.run, a.agent, None, -1, rep.next_ns, a.events + rep.events,
+                                  a.messages + rep.messages, a.telemetry + rep.telemetry)
+            got[i] = rep
+            if job["phase"] == "grant" and len(got) == len(job["due"]):
+                second = {k: wire.Schedule(swarm.run, job["due"][k], job["cot"][k]).encode()
+                          for k in job["due"] if job["cot"][k]}
+                if second:
+                    job["phase"] = "schedule"
+                    job["left"] = set(second)
+                    pipe.submit(second, _what("Schedule", {k: job["due"][k] for k in second}))
+                    continue
+                job["left"] = set()
+            elif job["phase"] == "schedule":
+                job["left"].discard(i)
+            else:
+                continue
+            if not job["left"]:
+                for k, t in job["due"].items():
+                    r = got[k]
+                    if r.next_ns <= t:
+                        raise RunError(f"agent {k} asked for t = {r.next_ns} ns at t = {t} ns; "
+                                       f"expected a later instant", agent=k)
+                    done[k] = r
+                    pending[k] = r.next_ns
+                    del busy[k]
+                del jobs[jid]
+        changed = set(done)
+        for k in done:
+            changed.update(adj[k])
+        if done:
+            absorb(dict(sorted(done.items())))
+            clock.advance(min(pending.values()))
+
+
+def _groups(batch: list[int], cot: dict[int, list[int]]) -> list[list[int]]:
+    """The batch split into its groups of same-instant neighbours (connected through ``cot``)."""
+    seen: set[int] = set()
+    out = []
+    for i in batch:
+        if i in seen:
+            continue
+        group, todo = [], [i]
+        seen.add(i)
+        while todo:
+            k = todo.pop()
+            group.append(k)
+            for j in cot[k]:
+                if j not in seen:
+                    seen.add(j)
+                    todo.append(j)
+        out.append(sorted(group))
+    return out
+
+
+def _what(kind: str, due: dict[int, int]) -> str:
+    lo, hi = min(due.values()), max(due.values())
+    return f"{kind} at t = {lo} ns" if lo == hi else f"{kind} of a round at t = {lo}..{hi} ns"

@@ -20,12 +20,12 @@ from dataclasses import dataclass
 from typing import Callable
 
 from agent import wire
-from agent.records import KIND_PUBLICATION, KIND_QUERY, MessageRecord
+from agent.records import KIND_PUBLICATION, KIND_QUERY, KIND_REPLY, MessageRecord
 
 from .clock import Clock
 from .errors import RunError
 from .network import Network
-from .swarm import Swarm
+from .swarm import Swarm, pipelined
 
 P_SAMPLE, P_DELIVER, P_ARRIVE, P_TIMEOUT, P_APPLY = range(5)
 
@@ -48,15 +48,73 @@ def _report(run: str, i: int, messages: list[MessageRecord]) -> wire.Report:
     return wire.Report(run, i, None, -1, -1, [], [m.to_wire() for m in messages], [])
 
 
+def _fetch_rounds(targets: list[int], sent: list[int]) -> list[int]:
+    """The order in which an agent's `wire.Fetch` answers its targets (`agent.core.AgentCore.fetch`):
+    each target once per round, a target twice (a query and its re-send) in a second round."""
+    out: list[int] = []
+    todo = list(zip(targets, sent))
+    while todo:
+        once: dict[int, int] = {}
+        rest = []
+        for j, s in todo:
+            (rest.append((j, s)) if j in once else once.__setitem__(j, s))
+        todo = rest
+        out.extend(once)
+    return out
+
+
+class _Fetches:
+    """Fetch commands in flight (parallel grants): a Fetch by agent i reads the states of its
+    targets and only adds to what i holds, so it may run while the loop goes on, until i gets
+    another command or one of its targets applies. `wait` collects until none of the given
+    agents is busy (issuing, or read by, a Fetch in flight)."""
+
+    def __init__(self, swarm: Swarm, parallel: bool) -> None:
+        self.swarm = pipelined(swarm)
+        self.parallel = parallel
+        self.flying: dict[int, tuple[set[int], list[tuple]]] = {}   # i -> (targets, expected replies)
+
+    def submit(self, cmds: dict[int, bytes], expect: dict[int, list[tuple]], what: str) -> None:
+        self.wait(set(cmds))
+        self.swarm.submit(cmds, what)
+        for i in cmds:
+            self.flying[i] = ({m[1] for m in expect[i]}, expect[i])
+        if not self.parallel:
+            self.wait(set(cmds))
+
+    def wait(self, agents: set[int] | None = None) -> None:
+        while self.flying and (agents is None or any(
+                i in agents or targets & agents for i, (targets, _) in self.flying.items())):
+            for i, rep in self.swarm.collect().items():
+                _, expect = self.flying.pop(i)
+                got = [tuple(MessageRecord.from_wire(v).to_wire()[:5]) for v in rep.messages]
+                if got != expect or rep.events or rep.telemetry:
+                    raise RunError(f"agent {i} answered a Fetch with {got}; expected the replies "
+                                   f"{expect}", agent=i)
+
+
 def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net: Network,
-                   timeout_ns: int, retries: int) -> None:
+                   timeout_ns: int, retries: int, n: int, q: int, parallel: bool = True) -> None:
     """ST under a network: ask at t_k, answers at their arrivals, apply at the last reply's
-    arrival or at the timeout (re-sending missing queries up to ``retries`` times)."""
+    arrival or at the timeout (re-sending missing queries up to ``retries`` times).
+
+    ``parallel``: Fetches run while the loop goes on (`_Fetches`); a reply's size, and so its
+    fate, is known before it is made (its vectors have fixed sizes), so every draw of the network
+    comes in the order of the sequential loop, and the log is the same."""
     run = swarm.run
     order = {i: tuple(j for j, _ in nbrs[i]) for i in nbrs}
     held: dict[int, dict[int, int]] = {i: {} for i in nbrs}   # i -> j -> answered-at, newest arrived
     rounds: dict[int, _Round] = {}
     rid = 0
+    fetches = _Fetches(swarm, parallel)
+    sizes: dict[tuple[int, int], int] = {}
+    zn, zq = [0.0] * n, [0.0] * q
+
+    def reply_size(t: int, j: int) -> int:  # x_hat, eps and p have fixed lengths: only t and j vary
+        key = (t.bit_length(), j)
+        if key not in sizes:
+            sizes[key] = len(wire.StateReply(run, t, j, zn, zq, zn).encode())
+        return sizes[key]
     for i in sorted(nbrs):
         clock.schedule(0, ("sample", i), P_SAMPLE)
 
@@ -84,21 +142,22 @@ def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net
             fetch: dict[int, list[tuple[int, int, int]]] = {}
             for _, i, j, sent, r_id in items:
                 fetch.setdefault(i, []).append((j, sent, r_id))
-            reps = swarm.command({i: wire.Fetch(run, t, [j for j, _, _ in f], [s for _, s, _ in f]).encode()
-                                  for i, f in fetch.items()}, f"Fetch at t = {t} ns")
-            for i in sorted(reps):
-                rep = reps[i]
-                rids = {j: r_id for j, _, r_id in fetch[i]}
-                msgs = []
-                for v in rep.messages:  # the replies, j -> i, sent now
-                    m = MessageRecord.from_wire(v)
-                    tr = net.send(m.t_ns, m.sender, m.receiver, m.nbytes)
-                    msgs.append(MessageRecord(m.t_ns, m.sender, m.receiver, m.kind, m.nbytes,
-                                              tr.arrival_ns, tr.fate))
+            cmds, expect = {}, {}
+            for i in sorted(fetch):
+                f = fetch[i]
+                rids = {j: r_id for j, _, r_id in f}
+                targets = [j for j, _, _ in f]
+                cmds[i] = wire.Fetch(run, t, targets, [s for _, s, _ in f]).encode()
+                msgs, expect[i] = [], []
+                for j in _fetch_rounds(targets, [s for _, s, _ in f]):  # the replies, j -> i, sent now
+                    nbytes = reply_size(t, j)
+                    tr = net.send(t, j, i, nbytes)
+                    msgs.append(MessageRecord(t, j, i, KIND_REPLY, nbytes, tr.arrival_ns, tr.fate))
+                    expect[i].append((t, j, i, KIND_REPLY, nbytes))
                     if tr.arrival_ns >= 0:
-                        clock.schedule(tr.arrival_ns, ("arrive", i, m.sender, m.t_ns, rids[m.sender]), P_ARRIVE)
-                out[i] = wire.Report(rep.run, i, None, -1, rep.next_ns, rep.events,
-                                     [m.to_wire() for m in msgs], rep.telemetry)
+                        clock.schedule(tr.arrival_ns, ("arrive", i, j, t, rids[j]), P_ARRIVE)
+                out[i] = _report(run, i, msgs)
+            fetches.submit(cmds, expect, f"Fetch at t = {t} ns")
         elif prio == P_ARRIVE:
             for _, i, j, answered, r_id in items:
                 if answered > held[i].get(j, -1):
@@ -124,6 +183,7 @@ def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net
             cmds = {}
             for _, i in items:
                 cmds[i] = wire.Apply(run, t, rounds[i].t_k, [held[i].get(j, -1) for j in order[i]]).encode()
+            fetches.wait(set(cmds))   # their own Fetches, and those reading them, are done
             reps = swarm.command(cmds, f"Apply at t = {t} ns")
             for i in sorted(reps):
                 nxt = reps[i].next_ns
@@ -135,6 +195,7 @@ def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net
             out = reps
         if out:
             absorb(out)
+    fetches.wait()
 
 
 def monitored_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, period_ns: int, window_s: float,

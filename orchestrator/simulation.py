@@ -296,7 +296,9 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         elif not ideal:
             if rule_cls.mode == "scheduled":
                 netloop.scheduled_loop(swarm, clock, nbrs, absorb, Network(net),
-                                       net.reply_timeout(pairs), net.retries)
+                                       net.reply_timeout(pairs), net.retries, scenario.n,
+                                       scenario.C.shape[0], parallel=not options.sequential)
+                grants = {"order": "sequential" if options.sequential else "parallel", "rounds": None}
             else:
                 netloop.monitored_loop(swarm, clock, nbrs, to_ns(scenario.monitor_period), WINDOW_S,
                                        absorb, Network(net), scenario.n)

@@ -1,5 +1,6 @@
 """Conservative parallel grants: which agents a round grants, and that the log is the sequential
-order's, record for record and in the same file order, over both transports.
+order's, record for record and in the same file order, over both transports, with and without
+a network.
 
 The in-process runs are compared as whole files (every record, its log time and its place in the
 file); the Zenoh runs in parallel against the in-process sequential ones (the two orders and the
@@ -69,6 +70,10 @@ def test_every_round_has_the_earliest_instants_and_no_two_neighbours_at_differen
         for i in batch:
             assert all(pending[j] >= pending[i] for j in ring[i])
             assert all(j in batch for j in ring[i] if pending[j] == pending[i])
+        # looking only at some agents finds those of the whole batch among them
+        among = set(rng.sample(sorted(ring), 4))
+        part = parallel_batch(pending, ring, 100, among=among)
+        assert set(part) <= set(batch) and among & set(batch) <= set(part)
 
 
 # ---------------------------------------------------------------------- the same log
@@ -113,6 +118,32 @@ def test_parallel_rounds_over_zenoh_write_the_sequential_log(paper, ring32, sequ
     par = run(sc, dz, tmp_path / "par.mcap", transport="zenoh")
     assert par.grants["order"] == "parallel" and par.grants["rounds"] < seq.grants["rounds"]
     assert file_order(seq_path) == file_order(tmp_path / "par.mcap")
+
+
+# Under a network, Fetches (a querier reading its neighbours' states as the queries arrive) run
+# while the loop goes on; every draw of the network must come in the sequential order.
+NETWORKS = {
+    "paper": ({"delay": {"dist": "uniform", "low": 5e-5, "high": 2e-4}, "loss": 0.05, "retries": 1}, 0.05),
+    "ring32": ({"delay": {"dist": "uniform", "low": 1e-9, "high": 2e-8}}, 5e-6),
+}
+
+
+@pytest.mark.parametrize("name", ["paper", "ring32"])
+def test_under_a_network_parallel_fetches_write_the_sequential_log(paper, ring32, tmp_path,
+                                                                   name: str) -> None:
+    table, horizon = NETWORKS[name]
+    sc, dz = paper if name == "paper" else ring32
+    sc = sc.with_overrides(horizon=horizon).with_network(table)
+    seq = run(sc, dz, tmp_path / "seq.mcap", sequential=True)
+    par = run(sc, dz, tmp_path / "par.mcap")
+    over = run(sc, dz, tmp_path / "zen.mcap", transport="zenoh")
+    assert (seq.grants["order"], par.grants["order"]) == ("sequential", "parallel")
+    assert seq.total_triggers > 250 and seq.total_messages > 1400
+    if name == "paper":   # lost replies and re-sent queries: the draws of every link in order
+        assert seq.tallies["totals"]["lost"] > 30 and seq.tallies["totals"]["resent"] > 30
+    a = file_order(tmp_path / "seq.mcap")
+    assert a == file_order(tmp_path / "par.mcap") == file_order(tmp_path / "zen.mcap")
+    assert par.tallies == seq.tallies == over.tallies
 
 
 def test_every_log_is_in_log_time_order(paper, tmp_path) -> None:

@@ -38,7 +38,7 @@ def traced_run(sc: Scenario, dz: Design, out_dir: str | Path) -> dict[str, Any]:
     os.environ[trace.ENV] = str(tdir)  # the agents inherit it through the launcher
     trace.configure(str(tdir))
     try:
-        run = timed_run(sc, dz, "st", "zenoh", out_dir)
+        run = timed_run(sc, dz, "st", "zenoh", out_dir, sequential=True)  # one instant at a time: chains
     finally:
         trace.configure(old)
         if old is None:
