@@ -28,7 +28,7 @@ from .swarm import Swarm, pipelined
 
 Nbrs = dict[int, tuple[tuple[int, float], ...]]
 
-__all__ = ["grant_round", "parallel_batch", "parallel_loop", "sequential_loop"]
+__all__ = ["conservative_rounds", "grant_round", "parallel_batch", "parallel_loop", "sequential_loop"]
 
 
 def grant_round(swarm: Swarm, due: dict[int, int], cot: dict[int, list[int]],
@@ -199,3 +199,22 @@ def _groups(batch: list[int], cot: dict[int, list[int]]) -> list[list[int]]:
 def _what(kind: str, due: dict[int, int]) -> str:
     lo, hi = min(due.values()), max(due.values())
     return f"{kind} at t = {lo} ns" if lo == hi else f"{kind} of a round at t = {lo}..{hi} ns"
+
+
+def conservative_rounds(instants: dict[int, list[int]], adj: dict[int, tuple[int, ...]]) -> int:
+    """How many rounds with a barrier between them (each granting `parallel_batch`) the events
+    of a run need: the parallelism the conservative rule leaves, whatever the machine. From each
+    agent's event instants in time order (its samples, t = 0 included), as a log holds them."""
+    at = dict.fromkeys(instants, 0)
+    end = max((ts[-1] for ts in instants.values() if ts), default=0) + 1
+    pending = {i: ts[0] if ts else end for i, ts in instants.items()}
+    rounds = 0
+    while True:
+        batch = parallel_batch(pending, adj, end)
+        if not batch:
+            return rounds
+        rounds += 1
+        for i in batch:
+            at[i] += 1
+            ts = instants[i]
+            pending[i] = ts[at[i]] if at[i] < len(ts) else end

@@ -17,6 +17,7 @@ from orchestrator.swarm import free_port
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow  # 6 s; tests/test_hosts.py runs agents started outside the orchestrator too
 @pytest.mark.timeout(240)  # above the waits below, so that they report what went wrong
 def test_agents_started_by_hand_give_the_in_process_events(paper, tmp_path) -> None:
     sc, dz = paper

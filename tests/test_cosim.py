@@ -59,6 +59,8 @@ def test_zenoh_and_inprocess_give_identical_records(runs, short, rule: str) -> N
     sc, _ = short
     a, b = runs[rule, "inprocess"], runs[rule, "zenoh"]
     assert (a.transport, b.transport) == ("inprocess", "zenoh")
+    if rule == "st":  # parallel grants over both (test_grants.py: the same log as sequential ones)
+        assert a.grants["order"] == b.grants["order"] == "parallel"
     ev_a, ev_b = typed(a.path, sc.n_agents, "event"), typed(b.path, sc.n_agents, "event")
     assert all(type(e) is EventRecord for e in ev_a)
     assert len(ev_a) > (1000 if rule == "st" else 80)

@@ -110,11 +110,12 @@ def test_parallel_rounds_write_the_sequential_log_in_fewer_rounds(
     assert par.tallies == seq.tallies
 
 
-@pytest.mark.parametrize("name", ["paper", "ring32"])
-def test_parallel_rounds_over_zenoh_write_the_sequential_log(paper, ring32, sequential_logs,
-                                                            tmp_path, name: str) -> None:
-    sc, dz = (paper[0].with_overrides(horizon=0.02), paper[1]) if name == "paper" else ring32
-    seq_path, seq = sequential_logs[name]
+def test_parallel_rounds_over_zenoh_write_the_sequential_log(ring32, sequential_logs,
+                                                            tmp_path) -> None:
+    """ring32 (many agents granted at once); the paper scenario's parallel runs over both
+    transports are compared in tests/test_cosim.py."""
+    sc, dz = ring32
+    seq_path, seq = sequential_logs["ring32"]
     par = run(sc, dz, tmp_path / "par.mcap", transport="zenoh")
     assert par.grants["order"] == "parallel" and par.grants["rounds"] < seq.grants["rounds"]
     assert file_order(seq_path) == file_order(tmp_path / "par.mcap")
@@ -136,13 +137,14 @@ def test_under_a_network_parallel_fetches_write_the_sequential_log(paper, ring32
     sc = sc.with_overrides(horizon=horizon).with_network(table)
     seq = run(sc, dz, tmp_path / "seq.mcap", sequential=True)
     par = run(sc, dz, tmp_path / "par.mcap")
-    over = run(sc, dz, tmp_path / "zen.mcap", transport="zenoh")
+    # over Zenoh only for the paper: test_network.py compares the transports on other networks
+    over = run(sc, dz, tmp_path / "zen.mcap", transport="zenoh") if name == "paper" else par
     assert (seq.grants["order"], par.grants["order"]) == ("sequential", "parallel")
     assert seq.total_triggers > 250 and seq.total_messages > 1400
     if name == "paper":   # lost replies and re-sent queries: the draws of every link in order
         assert seq.tallies["totals"]["lost"] > 30 and seq.tallies["totals"]["resent"] > 30
     a = file_order(tmp_path / "seq.mcap")
-    assert a == file_order(tmp_path / "par.mcap") == file_order(tmp_path / "zen.mcap")
+    assert a == file_order(tmp_path / "par.mcap") == file_order(over.path)
     assert par.tallies == seq.tallies == over.tallies
 
 
@@ -158,3 +160,29 @@ def test_every_log_is_in_log_time_order(paper, tmp_path) -> None:
         times = [r[1] for r in file_order(path)]
         assert len(times) > 250
         assert times == sorted(times), (rule, k)
+
+
+def test_conservative_rounds_of_a_log_are_the_sequential_rounds_at_most_and_by_hand() -> None:
+    from orchestrator.grants import conservative_rounds
+
+    # 1 - 2 - 3: 1 and 3 at 0, 5; 2 at 0, 3. Rounds: {1,2,3} at 0; {2} at 3; {1,3} at 5.
+    assert conservative_rounds({1: [0, 5], 2: [0, 3], 3: [0, 5]}, PATH3) == 3
+    # 2 at 4 waits for 1 and 3 at 2: {1,2,3} at 0, {1,3} at 2, {2} at 4, {1} at 6.
+    assert conservative_rounds({1: [0, 2, 6], 2: [0, 4], 3: [0, 2]}, PATH3) == 4
+
+
+def test_a_runs_conservative_rounds_are_fewer_than_its_instants(paper, ring32, sequential_logs) -> None:
+    from orchestrator.grants import conservative_rounds
+
+    for name, sc in (("paper", paper[0]), ("ring32", ring32[0])):
+        path, seq = sequential_logs[name]
+        instants: dict[int, list[int]] = {}
+        for e in records(path)[0]:
+            instants.setdefault(e.agent, []).append(e.t_ns)
+        adj = {i: tuple(j for j, _ in sc.graph.neighbours(i)) for i in instants}
+        rounds = conservative_rounds({i: sorted(ts) for i, ts in instants.items()}, adj)
+        events = sum(len(ts) for ts in instants.values())
+        assert len(instants) == sc.n_agents
+        # fewer than one per instant, and more than the most events of one agent
+        assert max(len(ts) for ts in instants.values()) <= rounds < seq.grants["rounds"] <= events
+        assert events / rounds > (1.3 if name == "paper" else 5.0)

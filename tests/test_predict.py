@@ -68,6 +68,7 @@ def test_without_innovation_the_prediction_is_exact(exact) -> None:
     assert later and all((t, i) in controls for t, i in later)
 
 
+@pytest.mark.slow  # 6 s: an ET run monitored every 0.1 us
 def test_small_thresholds_approach_et_with_a_fast_monitor(paper, tmp_path) -> None:
     """With c and delta_0 small, agents push so often that p~ is nearly p: the control events
     approach those of ET monitored every 0.1 us, the closer the smaller the thresholds."""

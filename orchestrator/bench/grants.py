@@ -7,11 +7,13 @@ round, the wall cost per event of each order and the speed-up (events/s parallel
 sequential). The CPU floor of the parallel runs (CPU time of every process per event, over the
 cores) says how close a run comes to what the machine's cores allow.
 
-The projection to k cores is a model, said as one: a round costs the larger of its chain of
-hand-offs (the wall time of a sequential round, one instant, measured here) and the CPU time of
-its events spread over k cores (measured per parallel round here); wall per event(k) =
-max(sequential round, CPU per parallel round / k) / events per parallel round. It assumes the
-CPU per event stays as measured and the transport does not saturate.
+The parallelism the conservative rule leaves is a property of the run, not of the machine:
+``events_per_round`` is the events over the rounds of `orchestrator.grants.conservative_rounds`
+(barrier rounds, computed from the run's event instants). The projection to k cores is a model,
+said as one: events run ``events_per_round`` at a time, each taking the wall time of a sequential
+event (measured here), unless the CPU per event (measured in the parallel runs) over k cores is
+more; wall per event(k) = max(sequential per event / events per round, CPU per event / k). It
+assumes the CPU per event stays as measured and the transport does not saturate.
 """
 
 from __future__ import annotations
@@ -32,12 +34,36 @@ def _pairs(ctx: Context, label: str, sc: Any, dz: Any) -> list[tuple[dict, dict]
                                         timed_run(sc, dz, "st", "zenoh", ctx.tmp)))
 
 
-def figures(pairs: list[tuple[dict[str, Any], dict[str, Any]]], ncpu: int) -> dict[str, Any]:
-    """The figures of (sequential, parallel) run pairs of one scenario."""
+def barrier_rounds(sc: Any, dz: Any, tmp: Any) -> int:
+    """`conservative_rounds` of the scenario's run (in-process: the same events)."""
+    from agent.records import EventRecord
+
+    from .. import simulation
+    from ..grants import conservative_rounds
+    from ..logread import Log
+
+    path = tmp / f"{sc.name}_rounds.mcap"
+    simulation.run(sc, dz, "st", simulation.make_swarm("inprocess", sc.n_agents),
+                   simulation.RunOptions(path=path, progress=False))
+    instants: dict[int, list[int]] = {i: [] for i in range(1, sc.n_agents + 1)}
+    for r in Log(path).typed_records():
+        if type(r) is EventRecord:
+            instants[r.agent].append(r.t_ns)
+    path.unlink()
+    adj = {i: tuple(j for j, _ in sc.graph.neighbours(i)) for i in instants}
+    return conservative_rounds({i: sorted(ts) for i, ts in instants.items()}, adj)
+
+
+def figures(pairs: list[tuple[dict[str, Any], dict[str, Any]]], ncpu: int,
+            rounds: int) -> dict[str, Any]:
+    """The figures of (sequential, parallel) run pairs of one scenario whose events need
+    ``rounds`` conservative rounds."""
     seq0, par0 = pairs[0]
+    per_round = par0["events"] / rounds
     out: dict[str, Any] = {
-        "events": par0["events"], "rounds": {"sequential": seq0["rounds"], "parallel": par0["rounds"]},
-        "events_per_round": par0["events"] / par0["rounds"],
+        "events": par0["events"], "rounds": {"sequential": seq0["rounds"], "parallel": par0["rounds"],
+                                             "conservative": rounds},
+        "events_per_round": per_round,
         "us_per_event": {"sequential": stat_of(pairs, lambda p: 1e6 * p[0]["loop_s"] / p[0]["events"]),
                          "parallel": stat_of(pairs, lambda p: 1e6 * p[1]["loop_s"] / p[1]["events"])},
         "speedup": stat_of(pairs, lambda p: p[0]["loop_s"] / p[1]["loop_s"]),
@@ -48,13 +74,11 @@ def figures(pairs: list[tuple[dict[str, Any], dict[str, Any]]], ncpu: int) -> di
     out["cpu_floor_us"] = stat(floor)
     out["ratio_to_cpu_floor"] = stat(1e6 * p[1]["loop_s"] / p[1]["events"] / f
                                      for p, f in zip(pairs, floor))
-    seq_round = statistics.median(1e6 * p[0]["loop_s"] / p[0]["rounds"] for p in pairs)
-    cpu_round = statistics.median(p[1]["cpu_us_per_event"]["total"] * p[1]["events"] / p[1]["rounds"]
-                                  for p in pairs)
-    per_round = par0["events"] / par0["rounds"]
+    seq_event = statistics.median(1e6 * p[0]["loop_s"] / p[0]["events"] for p in pairs)
+    cpu_event = statistics.median(p[1]["cpu_us_per_event"]["total"] for p in pairs)
     out["projection"] = {
-        "sequential_round_us": seq_round, "cpu_per_parallel_round_us": cpu_round,
-        "us_per_event": {str(k): max(seq_round, cpu_round / k) / per_round for k in PROJECTED_CORES}}
+        "sequential_us_per_event": seq_event, "cpu_us_per_event": cpu_event,
+        "us_per_event": {str(k): max(seq_event / per_round, cpu_event / k) for k in PROJECTED_CORES}}
     return out
 
 
@@ -68,10 +92,11 @@ def measure(ctx: Context) -> dict[str, Any]:
     paper = load_scenario("paper", horizon=H)
     ring = ring_scenario(64, Hr)
     out: dict[str, Any] = {"cpus": ncpu}
+    dp, dr = ctx.paper_design(), design(ring)
     out["paper"] = {"horizon_s": H, **figures(
-        _pairs(ctx, f"[g] paper ST over Zenoh, sequential then parallel, horizon {H:g} s", paper,
-               ctx.paper_design()), ncpu)}
+        _pairs(ctx, f"[g] paper ST over Zenoh, sequential then parallel, horizon {H:g} s", paper, dp),
+        ncpu, barrier_rounds(paper, dp, ctx.tmp))}
     out["ring64"] = {"horizon_s": Hr, **figures(
-        _pairs(ctx, f"[g] ring64 ST over Zenoh, sequential then parallel, horizon {Hr:g} s", ring,
-               design(ring)), ncpu)}
+        _pairs(ctx, f"[g] ring64 ST over Zenoh, sequential then parallel, horizon {Hr:g} s", ring, dr),
+        ncpu, barrier_rounds(ring, dr, ctx.tmp))}
     return out

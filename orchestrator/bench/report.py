@@ -207,21 +207,25 @@ def _grants(res: dict[str, Any]) -> str | None:
     for name in ("paper", "ring64"):
         f = g[name]
         rows.append([name, f"{f['horizon_s']:g}", str(f["events"]), str(f["rounds"]["sequential"]),
-                     str(f["rounds"]["parallel"]), f"{f['events_per_round']:.2f}",
+                     str(f["rounds"]["parallel"]), str(f["rounds"]["conservative"]),
+                     f"{f['events_per_round']:.2f}",
                      _fmt(f["us_per_event"]["sequential"]), _fmt(f["us_per_event"]["parallel"]),
                      _fmt(f["speedup"]), _fmt(f.get("cpu_floor_us")), _fmt(f.get("ratio_to_cpu_floor"))])
         p = f.get("projection")
         if p:
             proj.append(f"{name}: " + ", ".join(f"{k} cores {v:.0f}" for k, v in p["us_per_event"].items())
-                        + f" us/event (sequential round {p['sequential_round_us']:.0f} us, CPU per "
-                          f"parallel round {p['cpu_per_parallel_round_us']:.0f} us)")
+                        + f" us/event (sequential {p['sequential_us_per_event']:.0f} us/event, "
+                          f"CPU {p['cpu_us_per_event']:.0f} us/event)")
     text = (f"(g) grants over Zenoh, sequential then parallel in each repeat (ST; speed-up = events/s "
-            f"parallel / sequential; CPU floor = CPU of all processes per event / {g['cpus']} CPUs)\n"
-            + _table(["scenario", "horizon s", "events", "rounds seq", "rounds par", "events/round",
+            f"parallel / sequential; CPU floor = CPU of all processes per event / {g['cpus']} CPUs; "
+            f"batches par = grant batches sent without a barrier; rounds = conservative rounds with "
+            f"one, the run's parallelism)\n"
+            + _table(["scenario", "horizon s", "events", "rounds seq", "batches par", "rounds",
+                      "events/round",
                       "us/event seq", "us/event par", "speed-up", "CPU floor us", "par / floor"], rows))
     if proj:
-        text += ("\nprojection (a model, not a measurement: a round costs the larger of a sequential "
-                 "round and its CPU over k cores):\n  " + "\n  ".join(proj))
+        text += ("\nprojection (a model, not a measurement: events/round at a time at the sequential "
+                 "cost each, unless the CPU per event over k cores is more):\n  " + "\n  ".join(proj))
     return text
 
 
