@@ -86,8 +86,10 @@ def run_summary(result: Any) -> str:
              f"messages {result.total_messages}"]
     g = getattr(result, "grants", None)
     if g and g.get("rounds"):
-        lines[-1] += (f"; {g['order']} grants: {g['rounds']} rounds, "
-                      f"{(result.total_triggers + len(result.agents)) / g['rounds']:.2f} events per round")
+        unit = "batches" if g["order"] == "parallel" else "rounds"
+        lines[-1] += (f"; {g['order']} grants: {g['rounds']} {unit}, "
+                      f"{(result.total_triggers + len(result.agents)) / g['rounds']:.2f} events per "
+                      f"{unit[:-2] if unit == 'batches' else unit[:-1]}")
     return "\n".join(lines)
 
 
