@@ -89,6 +89,21 @@ class Segment(NamedTuple):
     s0: np.ndarray           # [x~; u_c; E] at t0, the state `Propagator.transition` maps
 
 
+def fetch_rounds(targets: list[int], sent: list[int]) -> list[dict[int, int]]:
+    """The rounds of queries of a `wire.Fetch`, each ``{target: sent at}`` with every target at
+    most once: a target twice (a query and its re-send arriving together) takes two rounds."""
+    rounds = []
+    todo = list(zip(targets, sent))
+    while todo:
+        once: dict[int, int] = {}
+        rest = []
+        for j, s in todo:
+            (rest.append((j, s)) if j in once else once.__setitem__(j, s))
+        todo = rest
+        rounds.append(once)
+    return rounds
+
+
 class AgentCore:
     """Agent ``cfg.agent_id``: answers state queries, runs its events, buffers its report."""
 
@@ -317,13 +332,7 @@ class AgentCore:
         if len(targets) != len(sent) or any(j not in self.weights for j in targets):
             raise AgentError(f"agent {self.id}: fetch of {targets} (sent at {sent}): expected "
                              f"neighbours {list(self.neighbour_ids)}, one send instant each")
-        todo = list(zip(targets, sent))
-        while todo:  # a target twice (a query and its re-send arriving together): two rounds
-            once: dict[int, int] = {}
-            rest = []
-            for j, s in todo:
-                (rest.append((j, s)) if j in once else once.__setitem__(j, s))
-            todo = rest
+        for once in fetch_rounds(targets, sent):
             queries = {j: wire.StateQuery(self.run, s, self.id, j, wire.PHASE_SAMPLE)
                        for j, s in once.items()}
             answers = net.query(queries, None, at_ns=t_ns)

@@ -28,7 +28,7 @@ from .swarm import Swarm, pipelined
 
 Nbrs = dict[int, tuple[tuple[int, float], ...]]
 
-__all__ = ["conservative_rounds", "grant_round", "parallel_batch", "parallel_loop", "sequential_loop"]
+__all__ = ["conservative_rounds", "grant_round", "later_instant", "parallel_batch", "parallel_loop", "sequential_loop"]
 
 
 def grant_round(swarm: Swarm, due: dict[int, int], cot: dict[int, list[int]],
@@ -41,15 +41,19 @@ def grant_round(swarm: Swarm, due: dict[int, int], cot: dict[int, list[int]],
     second = {i: wire.Schedule(swarm.run, due[i], cot[i]).encode() for i in due if cot[i]}
     if second:
         later = swarm.command(second, f"Schedule {what}")
-        for i, r in later.items():  # each agent's two reports, in order
-            a = reports[i]
-            reports[i] = wire.Report(a.run, a.agent, None, -1, r.next_ns, a.events + r.events,
-                                     a.messages + r.messages, a.telemetry + r.telemetry)
+        for i, r in later.items():
+            reports[i] = _joined(reports[i], r)
     for i, t in due.items():
-        if reports[i].next_ns <= t:
-            raise RunError(f"agent {i} asked for t = {reports[i].next_ns} ns at t = {t} ns; "
-                           f"expected a later instant", agent=i)
+        later_instant(i, t, reports[i].next_ns)
     return reports
+
+
+def later_instant(agent: int, t_ns: int, next_ns: int) -> int:
+    """``next_ns``, the next instant agent ``agent`` asked for at ``t_ns``, checked to be later."""
+    if next_ns <= t_ns:
+        raise RunError(f"agent {agent} asked for t = {next_ns} ns at t = {t_ns} ns; expected a "
+                       f"later instant", agent=agent)
+    return next_ns
 
 
 def sequential_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable) -> int:
@@ -140,10 +144,8 @@ def parallel_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable) -> i
             jid = busy[i]
             job = jobs[jid]
             got = job["got"]
-            if i in got:     # its Schedule's report: the two parts joined, in order
-                a = got[i]
-                rep = wire.Report(a.run, a.agent, None, -1, rep.next_ns, a.events + rep.events,
-                                  a.messages + rep.messages, a.telemetry + rep.telemetry)
+            if i in got:     # its Schedule's report
+                rep = _joined(got[i], rep)
             got[i] = rep
             if job["phase"] == "grant" and len(got) == len(job["due"]):
                 second = {k: wire.Schedule(swarm.run, job["due"][k], job["cot"][k]).encode()
@@ -160,12 +162,8 @@ def parallel_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable) -> i
                 continue
             if not job["left"]:
                 for k, t in job["due"].items():
-                    r = got[k]
-                    if r.next_ns <= t:
-                        raise RunError(f"agent {k} asked for t = {r.next_ns} ns at t = {t} ns; "
-                                       f"expected a later instant", agent=k)
-                    done[k] = r
-                    pending[k] = r.next_ns
+                    done[k] = got[k]
+                    pending[k] = later_instant(k, t, got[k].next_ns)
                     del busy[k]
                 del jobs[jid]
         changed = set(done)
@@ -174,6 +172,12 @@ def parallel_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable) -> i
         if done:
             absorb(dict(sorted(done.items())))
             clock.advance(min(pending.values()))
+
+
+def _joined(a: wire.Report, b: wire.Report) -> wire.Report:
+    """An agent's Grant and Schedule reports as one, in order (its next instant is the second's)."""
+    return wire.Report(a.run, a.agent, None, -1, b.next_ns, a.events + b.events,
+                       a.messages + b.messages, a.telemetry + b.telemetry)
 
 
 def _groups(batch: list[int], cot: dict[int, list[int]]) -> list[list[int]]:

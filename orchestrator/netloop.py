@@ -20,10 +20,12 @@ from dataclasses import dataclass
 from typing import Callable
 
 from agent import wire
+from agent.core import fetch_rounds
 from agent.records import KIND_PUBLICATION, KIND_QUERY, KIND_REPLY, MessageRecord
 
 from .clock import Clock
 from .errors import RunError
+from .grants import later_instant
 from .network import Network
 from .swarm import Swarm, pipelined
 
@@ -46,21 +48,6 @@ class _Round:
 def _report(run: str, i: int, messages: list[MessageRecord]) -> wire.Report:
     """A report of agent i holding ``messages``: the orchestrator's records of its sends."""
     return wire.Report(run, i, None, -1, -1, [], [m.to_wire() for m in messages], [])
-
-
-def _fetch_rounds(targets: list[int], sent: list[int]) -> list[int]:
-    """The order in which an agent's `wire.Fetch` answers its targets (`agent.core.AgentCore.fetch`):
-    each target once per round, a target twice (a query and its re-send) in a second round."""
-    out: list[int] = []
-    todo = list(zip(targets, sent))
-    while todo:
-        once: dict[int, int] = {}
-        rest = []
-        for j, s in todo:
-            (rest.append((j, s)) if j in once else once.__setitem__(j, s))
-        todo = rest
-        out.extend(once)
-    return out
 
 
 class _Fetches:
@@ -107,14 +94,7 @@ def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net
     rounds: dict[int, _Round] = {}
     rid = 0
     fetches = _Fetches(swarm, parallel)
-    sizes: dict[tuple[int, int], int] = {}
-    zn, zq = [0.0] * n, [0.0] * q
-
-    def reply_size(t: int, j: int) -> int:  # x_hat, eps and p have fixed lengths: only t and j vary
-        key = (t.bit_length(), j)
-        if key not in sizes:
-            sizes[key] = len(wire.StateReply(run, t, j, zn, zq, zn).encode())
-        return sizes[key]
+    zn, zq = [0.0] * n, [0.0] * q   # a reply's vectors: only their lengths count for its size
     for i in sorted(nbrs):
         clock.schedule(0, ("sample", i), P_SAMPLE)
 
@@ -122,7 +102,7 @@ def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net
         r = rounds[i]
         recs = []
         for j in sorted(targets):
-            nbytes = len(wire.StateQuery(run, t, i, j, wire.PHASE_SAMPLE).encode())
+            nbytes = wire.encoded_size(wire.StateQuery(run, t, i, j, wire.PHASE_SAMPLE))
             tr = net.send(t, i, j, nbytes)
             recs.append(MessageRecord(t, i, j, KIND_QUERY, nbytes, tr.arrival_ns, tr.fate, resent))
             if tr.arrival_ns >= 0:
@@ -149,8 +129,9 @@ def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net
                 targets = [j for j, _, _ in f]
                 cmds[i] = wire.Fetch(run, t, targets, [s for _, s, _ in f]).encode()
                 msgs, expect[i] = [], []
-                for j in _fetch_rounds(targets, [s for _, s, _ in f]):  # the replies, j -> i, sent now
-                    nbytes = reply_size(t, j)
+                # the replies, j -> i, sent now, in the order the agent makes them
+                for j in (j for once in fetch_rounds(targets, [s for _, s, _ in f]) for j in once):
+                    nbytes = wire.encoded_size(wire.StateReply(run, t, j, zn, zq, zn))
                     tr = net.send(t, j, i, nbytes)
                     msgs.append(MessageRecord(t, j, i, KIND_REPLY, nbytes, tr.arrival_ns, tr.fate))
                     expect[i].append((t, j, i, KIND_REPLY, nbytes))
@@ -186,10 +167,7 @@ def scheduled_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, absorb: Callable, net
             fetches.wait(set(cmds))   # their own Fetches, and those reading them, are done
             reps = swarm.command(cmds, f"Apply at t = {t} ns")
             for i in sorted(reps):
-                nxt = reps[i].next_ns
-                if nxt <= t:
-                    raise RunError(f"agent {i} asked for t = {nxt} ns at t = {t} ns; expected a later "
-                                   f"instant", agent=i)
+                nxt = later_instant(i, t, reps[i].next_ns)
                 del rounds[i]
                 clock.schedule(nxt, ("sample", i), P_SAMPLE)
             out = reps
@@ -209,7 +187,6 @@ def monitored_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, period_ns: int, windo
     pending: dict[tuple[int, int], list[tuple[int, int]]] = {(i, j): [] for i in agents for j in order[i]}
     newest: dict[tuple[int, int], int] = dict.fromkeys(pending, -1)
     zeros = [0.0] * n
-    sizes: dict[tuple[int, int], int] = {}
     t0 = 0
     while t0 < clock.horizon_ns:
         clock.advance(t0)
@@ -220,10 +197,7 @@ def monitored_loop(swarm: Swarm, clock: Clock, nbrs: Nbrs, period_ns: int, windo
         transits = {}
         for t in checks:
             for j in agents:
-                key = (t.bit_length(), j)
-                nbytes = sizes.get(key)
-                if nbytes is None:
-                    nbytes = sizes[key] = len(wire.Estimate(run, t, j, zeros).encode())
+                nbytes = wire.encoded_size(wire.Estimate(run, t, j, zeros))
                 for i in order[j]:
                     tr = net.send(t, j, i, nbytes)
                     transits[t, j, i] = (tr, nbytes)
