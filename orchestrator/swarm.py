@@ -564,13 +564,14 @@ class ZenohSwarm:
         assert pipe is not None and out, "collect with nothing submitted"
         reports: dict[int, wire.Report] = {}
         block = True
+        first_what = next(iter(out.values()))[1]   # what to name a loss in (its agent's, if out)
         while True:
             try:
                 kind, key, data = pipe.get(timeout=self.POLL_S) if block else pipe.get_nowait()
             except queue.Empty:
                 if reports:
                     break
-                what = next(iter(out.values()))[1]
+                what = next(iter(out.values()))[1] if out else first_what
                 self._check_procs(what)
                 with self._alive_cond:
                     if self._lost:
@@ -582,11 +583,11 @@ class ZenohSwarm:
                                        f"(hung?)", agent=i)
                 continue
             if kind == "launcher":
-                self._check_procs(next(iter(out.values()))[1])
+                self._check_procs(first_what)
                 continue
             if kind == "lost":
                 entry = out.get(key)
-                raise self._lost_error(key, entry[1] if entry else next(iter(out.values()))[1])
+                raise self._lost_error(key, entry[1] if entry else first_what)
             i = key[0]
             entry = out.get(i)
             if entry is None or entry[0] != key:   # an earlier command's end, or a second answer
