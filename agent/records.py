@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable
 
-NS = 1_000_000_000
+from .units import NS
 
 #: The sample every agent takes at t = 0; it is not a triggering event in the tallies.
 COND_INIT = "init"

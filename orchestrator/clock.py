@@ -14,12 +14,7 @@ from typing import Any, Callable
 
 from .errors import RunError
 
-NS = 1_000_000_000
-
-
-def to_ns(seconds: float) -> int:
-    """Seconds -> integer nanoseconds, rounded to the nearest (the clock's resolution)."""
-    return int(round(seconds * NS))
+from agent.units import NS, to_ns  # noqa: F401  (re-exported for older imports)
 
 
 class ClockError(RunError):

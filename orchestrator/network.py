@@ -23,10 +23,10 @@ from typing import Any, Iterable
 import numpy as np
 
 from agent.records import FATE_DELIVERED, FATE_LOST, FATE_OUTAGE
+from agent.units import NS
 
 from .validate import Problems, integer, is_number, real
 
-NS = 1_000_000_000
 
 DELAY_DISTS = ("uniform", "exponential", "lognormal")
 _DELAY_KEYS = {"uniform": ("low", "high"), "exponential": ("mean",), "lognormal": ("median", "sigma")}

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
+from agent import units
 from agent.records import (COND_INIT, MESSAGE_KINDS, NS, TOPIC_FORMATION, EventRecord,
                            MessageRecord, Record, agent_topics, parse_topic)
 
@@ -32,7 +33,7 @@ DEFAULT_KINDS = MESSAGE_KINDS + ("event",)
 
 
 def to_ns(seconds: float | None) -> int | None:
-    return None if seconds is None else int(round(seconds * NS))
+    return None if seconds is None else units.to_ns(seconds)
 
 
 def parse_kinds(spec: Iterable[str] | None, default: tuple[str, ...] = DEFAULT_KINDS) -> tuple[str, ...]:

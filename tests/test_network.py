@@ -23,7 +23,7 @@ from orchestrator.scenario import scenario_from_dict
 from orchestrator.simulation import RunOptions, make_swarm, run
 from orchestrator.validate import Problems
 
-NS = 1_000_000_000
+from agent.units import NS  # noqa: E402
 
 
 # ---------------------------------------------------------------------------- helpers
