@@ -1,10 +1,8 @@
 """`python -m agent`: one agent process (see agent.process)."""
 
-import os
+from .blas import set_one_thread
 
-# Before numpy is imported: one BLAS thread per agent process (see orchestrator.swarm).
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+set_one_thread()   # before numpy is imported (see agent.blas)
 
 from .process import main  # noqa: E402
 

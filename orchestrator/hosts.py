@@ -29,7 +29,7 @@ import threading
 import time
 from typing import Any, Iterable
 
-from agent import keys
+from agent import blas, keys
 
 from .errors import OrchestratorError, ScenarioError
 from .launcher import Launcher
@@ -232,9 +232,7 @@ class Host:
         self.timeout = timeout
         self.start_timeout = start_timeout
         self.name = name or host_name()
-        self.env = dict(os.environ if env is None else env)
-        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            self.env.setdefault(var, "1")
+        self.env = blas.one_thread_env(env)
         self.signum: int | None = None
         self._wake = threading.Event()
         self.procs: dict[int, Any] = {}

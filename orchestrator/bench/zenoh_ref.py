@@ -19,7 +19,6 @@ the machine, not only how long it takes. The helpers run as ``python -m orchestr
 from __future__ import annotations
 
 import json
-import os
 import queue
 import subprocess
 import sys
@@ -140,15 +139,13 @@ def zenoh_latency(samples: int, warmup: int, nbytes: int = PAYLOAD_BYTES,
     """One measurement of the raw Zenoh latencies (see the module docstring). In us."""
     import zenoh
 
-    from agent import zenoh_config
+    from agent import blas, zenoh_config
 
     from ..launcher import free_port
     from ..swarm import new_run_id
 
     run = new_run_id()
-    env = dict(os.environ)
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        env.setdefault(var, "1")
+    env = blas.one_thread_env()
     procs: list[subprocess.Popen] = []
     session = None
     declared: list[Any] = []
