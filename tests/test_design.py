@@ -11,7 +11,8 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from orchestrator.design import care, design, format_report, require_runnable
+from orchestrator.design import care, design, require_runnable
+from orchestrator.design_report import format_report
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario import load_scenario, scenario_from_dict
 

@@ -17,7 +17,8 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..design import design, format_report
+    from ..design import design
+    from ..design_report import format_report
     from ..scenario import load_scenario
 
     dz = design(load_scenario(args.scenario))
