@@ -1,11 +1,9 @@
 """One run of one rule on one scenario, over a swarm, recorded to MCAP.
 
-The virtual clock (`orchestrator.clock.Clock`) orders what is due. Scheduled rules
-(self-triggered): each agent's next instant is granted by `orchestrator.grants`, in conservative
-parallel rounds or one instant at a time; all agents due at the same instant first sample, then
-schedule (docs/paper.md, "Same instant"). Monitored rules
-(event-triggered): windows of monitoring checks, each window an item of the clock, run by the
-agents on their own. Nothing here reads wall-clock time except to report how long the run took.
+`run` sets a run up and records it: the scenario's agent configurations, the recorder and its
+books, the swarm, and the environment of virtual time (`orchestrator.sim`) with the protocol of
+the rule's mode over the run's links, released in conservative parallel or one instant at a
+time. Nothing here reads wall-clock time except to report how long the run took.
 """
 
 from __future__ import annotations
@@ -26,10 +24,9 @@ from agent.config import AgentConfig
 from agent.records import (NS, ErrorRecord, EventRecord, FormationRecord, MessageRecord, Sample,
                            StateRecord)
 
-from . import netloop, predloop
-from .grants import parallel_loop, sequential_loop
-from .clock import Clock, to_ns
-from .network import Network
+from agent.units import to_ns
+
+from .sim import RELEASES, Books, Environment, IdealLinks, NetworkLinks, protocol_for
 from .errors import RunDiverged, RunError
 from .metrics import formation_spread
 from .progress import Progress
@@ -39,12 +36,6 @@ from .swarm import InProcessSwarm, Swarm, ZenohSwarm
 from .tallies import Tally
 
 log = logging.getLogger(__name__)
-
-#: Virtual time covered by one monitoring window command (the agents run its checks on their own).
-WINDOW_S = 0.01
-
-#: A run diverges when D(t) exceeds this many times max(D(0), 1), or is not finite.
-DIVERGENCE_FACTOR = 1e4
 
 __all__ = ["RunOptions", "RunResult", "ZenohOptions", "build_configs", "log_path", "make_swarm", "run",
            "to_ns"]
@@ -83,7 +74,7 @@ class RunOptions:
     every agent is up (tests use it to disturb a run); ``live``: serve the run's channels over
     the Foxglove WebSocket protocol on this port of 127.0.0.1 while it runs (0: a free port);
     ``sequential``: grant a scheduled rule's instants one at a time, in time order, instead of
-    in conservative parallel rounds (`orchestrator.grants`); the log is the same either way.
+    in conservative parallel (`orchestrator.sim.release`); the log is the same either way.
     """
 
     path: str | Path | None = None
@@ -126,80 +117,6 @@ def log_path(out_dir: str | Path, scenario: Any, rule: str) -> Path:
     return Path(out_dir) / f"{scenario.name}_{rule}_{seed}.mcap"
 
 
-class _Books:
-    """Everything recorded of a run: the log and its tallies, fed from the agents' reports.
-
-    Grid samples are assembled per instant; an instant is written once every agent delivered
-    it (p_i needs the neighbours' z there).
-    """
-
-    def __init__(self, rec: Recorder, tally: Tally, nbrs: dict[int, tuple[tuple[int, float], ...]],
-                 record_ns: int) -> None:
-        self.rec = rec
-        self.tally = tally
-        self.nbrs = nbrs
-        self.n = len(nbrs)
-        self.record_ns = record_ns
-        self.pending: dict[int, dict[int, Sample]] = {}
-        self.next_row = 0                 # the first grid instant not written yet
-        self.index = dict.fromkeys(nbrs, 0)   # records carried by each agent's reports so far
-        self.bound: float | None = None   # D beyond which the run has diverged (set at t = 0)
-
-    def __call__(self, reports: dict[int, wire.Report]) -> None:
-        rec, tally = self.rec, self.tally
-        for i in sorted(reports):
-            r = reports[i]
-            k = self.index[i]
-            for v in r.events:
-                ev = EventRecord.from_wire(i, v)
-                tally.event(ev)
-                rec.event(ev, (i, k))
-                k += 1
-            for v in r.messages:
-                m = MessageRecord.from_wire(v)
-                tally.message(m)
-                rec.message(m, (i, k))
-                k += 1
-            self.index[i] = k
-            for v in r.telemetry:
-                s = Sample.from_wire(v)
-                self.pending.setdefault(s.t_ns, {})[i] = s
-        self._flush()
-
-    def release(self, upto_ns: int) -> None:
-        """No record before ``upto_ns`` is to come from the agents: write what is held before
-        it, and before the first grid row still missing a sample (its records come later)."""
-        self.rec.release(min(upto_ns, self.next_row))
-
-    def _flush(self) -> None:
-        for g in sorted(self.pending):
-            row = self.pending[g]
-            if len(row) < self.n:
-                break
-            del self.pending[g]
-            self.next_row = g + self.record_ns
-            Z = np.array([row[i].z for i in range(1, self.n + 1)])
-            for i in range(1, self.n + 1):
-                s = row[i]
-                p = np.zeros(Z.shape[1])
-                for j, w in self.nbrs[i]:
-                    p += w * (Z[j - 1] - Z[i - 1])
-                self.rec.state(StateRecord(
-                    g, i, s.x, s.x_hat, s.z, float(np.linalg.norm(p)),
-                    float(np.linalg.norm(np.array(s.p_held) - p)), float(np.linalg.norm(s.eps))))
-            D = formation_spread(Z)
-            if self.bound is None:
-                self.bound = DIVERGENCE_FACTOR * max(D, 1.0) if math.isfinite(D) else 0.0
-            if math.isfinite(D):  # JSON holds no NaN or inf: such a D is said in the error
-                f = FormationRecord(g, D)
-                self.rec.formation(f)
-                self.tally.formation(f)
-            if not math.isfinite(D) or D > self.bound:
-                raise RunDiverged(f"the formation diverged: D = {D:.4g} at t = {g / NS:.6g} s "
-                                  f"(bound {self.bound:.4g} = {DIVERGENCE_FACTOR:g} x max(D(0), 1))",
-                                  g / NS, D)
-
-
 def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         options: RunOptions = RunOptions()) -> RunResult:
     """Run ``rule`` ("st", "et", ...) on ``scenario`` with the agents of ``swarm`` (not started
@@ -229,20 +146,18 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         raise
     tally = Tally(scenario.n_agents, conditions)
     nbrs = {i: tuple(scenario.graph.neighbours(i)) for i in range(1, scenario.n_agents + 1)}
-    books = _Books(rec, tally, nbrs, to_ns(scenario.record_period))
+    # Over Zenoh the orchestrator mostly waits for agents: records are written on a second thread.
+    books = Books(rec, tally, nbrs, to_ns(scenario.record_period), threaded=swarm.transport == "zenoh")
     horizon_ns = to_ns(scenario.horizon)
     progress = options.progress is not False  # None: a bar on a terminal, else a line per 10 %
     bar = Progress(scenario.horizon, f"{rule} ({swarm.transport})") if progress else None
-    # Over Zenoh the orchestrator mostly waits for agents: record on a second thread meanwhile.
-    absorb = _Absorber(books, threaded=swarm.transport == "zenoh")
-
-    def advanced(t: int) -> None:  # every loop has absorbed all it made before the clock moved on
-        absorb.release(t)
-        if bar is not None:
-            bar.update_to(t / NS)
-
-    clock = Clock(horizon_ns, advanced)
-    grants = {"order": "sequential", "rounds": None}
+    net = scenario.network
+    adj = {i: tuple(j for j, _ in nbrs[i]) for i in nbrs}
+    ideal = net is None or net.is_ideal([(i, j) for i in adj for j in adj[i]])
+    links = IdealLinks() if ideal else NetworkLinks(net)
+    release = RELEASES["sequential" if options.sequential else "parallel"]()
+    env = Environment(swarm, books, nbrs, horizon_ns, release, links,
+                      on_time=None if bar is None else (lambda t: bar.update_to(t / NS)))
     wall0 = time.perf_counter()
     error: BaseException | None = None
     diverged: RunDiverged | None = None
@@ -250,43 +165,22 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         swarm.start(configs)
         if options.on_start is not None:
             options.on_start(swarm)
-        net = scenario.network
-        pairs = [(i, j) for i in nbrs for j, _ in nbrs[i]]
-        ideal = net is None or net.is_ideal(pairs)
-        if rule_cls.mode == "predictive":
-            predloop.run_loop(swarm, clock, nbrs, absorb, None if ideal else Network(net))
-        elif not ideal:
-            if rule_cls.mode == "scheduled":
-                netloop.scheduled_loop(swarm, clock, nbrs, absorb, Network(net),
-                                       net.reply_timeout(pairs), net.retries, scenario.n,
-                                       scenario.C.shape[0], parallel=not options.sequential)
-                grants = {"order": "sequential" if options.sequential else "parallel", "rounds": None}
-            else:
-                netloop.monitored_loop(swarm, clock, nbrs, to_ns(scenario.monitor_period), WINDOW_S,
-                                       absorb, Network(net), scenario.n)
-        elif rule_cls.mode == "scheduled" and options.sequential:
-            grants["rounds"] = sequential_loop(swarm, clock, nbrs, absorb)
-        elif rule_cls.mode == "scheduled":
-            grants = {"order": "parallel",
-                      "rounds": parallel_loop(swarm, clock, nbrs, absorb)}
-        else:
-            _monitored_loop(swarm, clock, sorted(nbrs), to_ns(scenario.monitor_period), absorb)
-        absorb(swarm.command({i: wire.Finish(swarm.run, horizon_ns).encode() for i in nbrs}, "Finish"))
-        absorb.drain()
-        clock.advance(horizon_ns)
+        env.run(protocol_for(rule_cls.mode, scenario, adj, links))
+        env.finish(wire.Finish(swarm.run, horizon_ns).encode())
+        books.drain()
     except RunDiverged as exc:  # a result, not a failure: the run stops there, its log finished
         diverged = exc
-        absorb.drain(reraise=False)
-        rec.error(ErrorRecord(clock.now, None, f"RunDiverged: {exc}"))
+        books.drain(reraise=False)
+        rec.error(ErrorRecord(env.now, None, f"RunDiverged: {exc}"))
     except BaseException as exc:
         error = exc
-        absorb.drain(reraise=False)  # everything received is recorded before the error record
+        books.drain(reraise=False)  # everything received is recorded before the error record
         agent = getattr(exc, "agent", None)
         what = (f"{type(exc).__name__}: {exc}" if isinstance(exc, Exception)
                 else "interrupted")  # KeyboardInterrupt (SIGINT), SIGTERM, SystemExit
-        rec.error(ErrorRecord(clock.now, agent, what))
+        rec.error(ErrorRecord(env.now, agent, what))
         if isinstance(exc, RunError):
-            raise RunError(f"{exc} [virtual time {clock.now / NS:.6f} s; the log {path} holds "
+            raise RunError(f"{exc} [virtual time {env.now / NS:.6f} s; the log {path} holds "
                            f"everything recorded up to then]", agent=agent) from None
         raise
     finally:
@@ -296,101 +190,20 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         try:
             swarm.close()
         finally:
-            absorb.drain(reraise=False)
+            books.drain(reraise=False)
             wall = time.perf_counter() - wall0
             div = None if diverged is None else {"t": diverged.t, "D": finite_or_none(diverged.D)}
+            grants = {"order": release.name, "rounds": env.handoffs}
             result = RunResult(rule=rule, transport=swarm.transport, path=path, run_id=swarm.run,
                                tallies=tally.result(rule, scenario.horizon), wall_time_s=wall,
                                horizon=scenario.horizon, diverged=div, grants=grants)
             info = {"run_id": swarm.run, "transport": swarm.transport, "wall_time_s": wall,
                     "grants": grants,
                     "completed": error is None and diverged is None,
-                    "virtual_time_reached_s": clock.now / NS}
+                    "virtual_time_reached_s": env.now / NS}
             if div is not None:
                 info["diverged"] = div
             rec.finish({"tallies": result.tallies, "run_info": info})
             if live is not None:
                 live.close()
     return result
-
-
-class _Absorber:
-    """Hands the agents' reports to ``books``, on a second thread when ``threaded`` (FIFO, so
-    the log is the same either way). `drain` waits until everything handed over is recorded;
-    `release` passes on, in turn, that no record before an instant is to come."""
-
-    def __init__(self, books: _Books, threaded: bool) -> None:
-        self._books = books
-        self._record = self._apply
-        self._error: BaseException | None = None
-        self._q: queue.SimpleQueue | None = None
-        self._thread: threading.Thread | None = None
-        if threaded:
-            self._q = queue.SimpleQueue()
-            self._idle = threading.Event()
-            self._idle.set()
-            self._pending = 0
-            self._lock = threading.Lock()
-            self._thread = threading.Thread(target=self._work, name="recorder", daemon=True)
-            self._thread.start()
-
-    def _apply(self, item: dict | int) -> None:
-        if isinstance(item, int):
-            self._books.release(item)
-        else:
-            self._books(item)
-
-    def release(self, upto_ns: int) -> None:
-        self(upto_ns)  # type: ignore[arg-type]
-
-    def __call__(self, reports: dict) -> None:
-        if self._error is not None:
-            raise self._error
-        if self._q is None:
-            self._record(reports)
-            return
-        with self._lock:
-            self._pending += 1
-            self._idle.clear()
-        self._q.put(reports)
-
-    def _work(self) -> None:
-        assert self._q is not None
-        while True:
-            reports = self._q.get()
-            if reports is None:
-                return
-            try:
-                if self._error is None:
-                    self._record(reports)
-            except BaseException as exc:  # surfaced on the main thread
-                self._error = exc
-            with self._lock:
-                self._pending -= 1
-                if self._pending == 0:
-                    self._idle.set()
-
-    def drain(self, reraise: bool = True) -> None:
-        if self._q is not None:
-            self._idle.wait()
-            if self._thread is not None and self._thread.is_alive() and not reraise:
-                self._q.put(None)
-                self._thread.join()
-                self._q = None
-        if reraise and self._error is not None:
-            raise self._error
-
-
-def _monitored_loop(swarm: Swarm, clock: Clock, agents: list[int], period_ns: int,
-                    absorb: Callable) -> None:
-    """Windows of monitoring checks; the agents publish and evaluate at every check inside."""
-    per = max(1, int(math.floor(WINDOW_S * NS / period_ns)))
-    clock.schedule(0, "window")
-    while clock.pending():
-        t0, _ = clock.pop_due()
-        t1 = min(clock.horizon_ns, t0 + per * period_ns)
-        absorb(swarm.command({i: wire.Window(swarm.run, t0, t1).encode() for i in agents},
-                             f"Window [{t0}, {t1}) ns"))
-        if t1 < clock.horizon_ns:
-            clock.schedule(t1, "window")
-

@@ -1,0 +1,218 @@
+"""The environment of a run: it owns virtual time and is the one loop over what is due.
+
+Its queue holds typed events (`orchestrator.sim.events`) in (time, phase, sequence) order, so ties
+never depend on anything but the model. `run(protocol)` hands the events to the protocol's
+handlers as the release policy (`orchestrator.sim.release`) allows; a handler schedules further
+events (`schedule`), commands agents (`command`: its continuation runs with their reports) and
+records (`record`). Here, and only here: the check that time never goes back, the check that an
+agent's next instant is later, the release of records to the recorder, and the run's verdict of
+divergence, raised on this thread as soon as the row that shows it is complete.
+
+The protocol (a rule's mode over its links) decides what happens; the release decides when it
+may; the swarm runs the agents (in this process or as processes over Zenoh).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass
+from typing import Callable, Iterable, Protocol as _Protocol
+
+from agent import wire
+from agent.records import EventRecord, MessageRecord, Sample
+
+from ..errors import RunError
+from ..swarm import Swarm, pipelined
+from .books import Books
+from .events import Event, Phase
+from .links import Links
+from .release import Footprint, Item, Release
+
+Nbrs = dict[int, tuple[tuple[int, float], ...]]
+
+#: Micro-steps of one instant (work scheduled at the current instant in an earlier phase) before
+#: the run is failed: a rule that keeps to its reading needs a handful (a control event's push,
+#: its arrival, the receiver's push and control event ...).
+MAX_MICROSTEPS = 64
+
+
+class ClockError(RunError):
+    """Virtual time was asked to go back."""
+
+
+class Protocol(_Protocol):
+    """What a rule mode does at its events: the handlers of one protocol file."""
+
+    def start(self, env: "Environment") -> None: ...
+
+    def footprint(self, event: Event) -> Footprint: ...
+
+    def handle(self, env: "Environment", t_ns: int, phase: Phase, events: list[Event]) -> None: ...
+
+
+@dataclass
+class _Job:
+    """Commands in flight: issued at (t, phase), answered by ``left`` still, then ``then``."""
+
+    t: int
+    phase: int
+    left: set[int]
+    reports: dict[int, wire.Report]
+    then: Callable[[dict[int, wire.Report]], None]
+    footprint: Footprint
+
+
+class Environment:
+    """Virtual time of one run from 0 to ``horizon_ns`` over the agents ``nbrs`` of ``swarm``."""
+
+    def __init__(self, swarm: Swarm, books: Books, nbrs: Nbrs, horizon_ns: int, release: Release,
+                 links: Links, on_time: Callable[[int], None] | None = None) -> None:
+        self.swarm = swarm
+        self.run_id = swarm.run
+        self.books = books
+        self.nbrs = nbrs
+        self.adj = {i: tuple(j for j, _ in nbrs[i]) for i in nbrs}
+        self.agents = sorted(nbrs)
+        self.horizon_ns = horizon_ns
+        self.release = release
+        self.links = links
+        self.now = 0                 # the instant of the work being done
+        self.phase = Phase.SAMPLE    # and its phase
+        self.handoffs = 0            # times the release handed events over
+        self._queue: list[Item] = []
+        self._seq = itertools.count()
+        self._pipe = pipelined(swarm)
+        self._jobs: dict[int, _Job] = {}
+        self._job_of: dict[int, int] = {}
+        self._job_ids = itertools.count(1)
+        self._released = 0
+        self._micro: dict[int, int] = {}
+        self._on_time = on_time
+
+    # ---------------------------------------------------------------- what handlers call
+    def schedule(self, t_ns: int, event: Event) -> None:
+        """Make ``event`` due at ``t_ns``: now or later (at now, an earlier phase than the one
+        running is a further micro-step of this instant)."""
+        if t_ns < self.now:
+            raise ClockError(f"virtual clock: {event!r} scheduled at t = {t_ns} ns, before the "
+                             f"current instant {self.now} ns; expected a time >= {self.now} ns")
+        if t_ns == self.now and event.PHASE < self.phase:
+            k = self._micro[t_ns] = self._micro.get(t_ns, 0) + 1
+            if k > MAX_MICROSTEPS:
+                raise RunError(f"the work at t = {t_ns} ns did not settle in {MAX_MICROSTEPS} "
+                               f"micro-steps (the last: {event!r})")
+        heapq.heappush(self._queue, (t_ns, event.PHASE, next(self._seq), event))
+
+    def later_instant(self, agent: int, t_ns: int, next_ns: int) -> int:
+        """``next_ns``, the next instant agent ``agent`` asked for at ``t_ns``, checked to be later."""
+        if next_ns <= t_ns:
+            raise RunError(f"agent {agent} asked for t = {next_ns} ns at t = {t_ns} ns; expected "
+                           f"a later instant", agent=agent)
+        return next_ns
+
+    def command(self, commands: dict[int, bytes], what: str,
+                then: Callable[[dict[int, wire.Report]], None], footprint: Footprint) -> None:
+        """Send ``commands`` to their agents; ``then(reports)`` (in agent order) once all have
+        answered. ``footprint``: what the commands and the events their reports lead to touch
+        (its writes hold every commanded agent); while they are in flight, no conflicting
+        event is handed over."""
+        if not commands:
+            then({})
+            return
+        if self.release.waits:
+            then(self.swarm.command(commands, what))
+            return
+        busy = self._job_of.keys() & commands.keys()
+        if busy or not footprint.writes.issuperset(commands):
+            raise RunError(f"{what}: agents {sorted(busy or set(commands) - footprint.writes)} "
+                           f"are commanded outside the footprint of the work, or while busy")
+        jid = next(self._job_ids)
+        self._pipe.submit(commands, what)
+        self._jobs[jid] = _Job(self.now, self.phase, set(commands), {}, then, footprint)
+        for i in commands:
+            self._job_of[i] = jid
+
+    def record(self, agent: int, events: Iterable[EventRecord] = (),
+               messages: Iterable[MessageRecord] = (), samples: Iterable[Sample] = ()) -> None:
+        """Record agent ``agent``'s records (see `Books.add`)."""
+        self.books.add(agent, events, messages, samples)
+
+    def record_report(self, agent: int, rep: wire.Report,
+                      messages: Iterable[MessageRecord] | None = None) -> None:
+        """Record what an agent's report carries: its events, its messages (or ``messages``,
+        the links' records of them) and its grid samples, decoded once here."""
+        self.books.add(agent, [EventRecord.from_wire(agent, v) for v in rep.events],
+                       [MessageRecord.from_wire(v) for v in rep.messages] if messages is None
+                       else messages,
+                       [Sample.from_wire(v) for v in rep.telemetry])
+
+    # ---------------------------------------------------------------- the loop
+    def run(self, protocol: Protocol) -> None:
+        """Run ``protocol`` from t = 0 until nothing is due before the horizon."""
+        protocol.start(self)
+        n = len(self.agents)
+        while True:
+            W: set[int] = set()
+            R: set[int] = set()
+            for job in self._jobs.values():
+                W |= job.footprint.writes
+                R |= job.footprint.reads
+            groups = self.release.select(self._queue, self.horizon_ns, protocol.footprint, W, R, n)
+            if groups:
+                self.handoffs += 1
+                for g in groups:
+                    self.now, self.phase = g[0][0], Phase(g[0][1])
+                    protocol.handle(self, self.now, self.phase, [it[3] for it in g])
+                    self._settle()
+            elif self._jobs:
+                self._collect()
+            else:
+                break
+            self._advance()
+        self._advance()
+
+    def finish(self, command: bytes) -> None:
+        """Send ``command`` (the run's end) to every agent, record their last reports, and
+        release every record: virtual time has reached the horizon."""
+        self.now = max(self.now, self.horizon_ns)
+        for i, rep in self.swarm.command(dict.fromkeys(self.agents, command), "Finish").items():
+            self.record_report(i, rep)
+        self._settle()
+        self._released = self.horizon_ns
+        self.books.release(self.horizon_ns)
+
+    def _collect(self) -> None:
+        done = []
+        for i, rep in self._pipe.collect().items():
+            jid = self._job_of.pop(i)
+            job = self._jobs[jid]
+            job.reports[i] = rep
+            job.left.discard(i)
+            if not job.left:
+                done.append(jid)
+        for jid in sorted(done):
+            job = self._jobs.pop(jid)
+            self.now, self.phase = job.t, Phase(job.phase)
+            job.then(dict(sorted(job.reports.items())))
+            self._settle()
+
+    def _settle(self) -> None:
+        self.books.settle()
+        if self.books.verdict is not None:
+            raise self.books.verdict
+
+    def _advance(self) -> None:
+        """Release the records before the earliest work still to do (the one place)."""
+        t = self.horizon_ns
+        if self._queue and self._queue[0][0] < t:
+            t = self._queue[0][0]
+        for job in self._jobs.values():
+            t = min(t, job.t)
+        if t > self._released:
+            self._released = t
+            self.books.release(t)
+            for k in [k for k in self._micro if k < t]:
+                del self._micro[k]
+            if self._on_time is not None:
+                self._on_time(t)

@@ -1,0 +1,70 @@
+"""Links between agents: ideal, or the network model in virtual time (docs/network.md).
+
+A message's fate and arrival are decided where it is sent, by `Links.send`, and travel with it
+as its typed `MessageRecord` (SimPy's latency example: the cable sits between send and receive;
+nobody rewrites a message afterwards). What an agent reports it sent is checked against those
+records in one place, `match_sent`.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+from agent.records import MessageRecord
+
+from ..errors import RunError
+from ..network import Network, NetworkSpec
+
+
+class IdealLinks:
+    """Every message arrives at the instant it is sent; its record has no fate."""
+
+    ideal = True
+
+    def send(self, t_ns: int, sender: int, receiver: int, kind: str, nbytes: int,
+             resent: bool = False) -> MessageRecord:
+        return MessageRecord(t_ns, sender, receiver, kind, nbytes)
+
+
+class NetworkLinks:
+    """The network model: delays, losses, outages, bandwidth (`orchestrator.network.Network`)."""
+
+    ideal = False
+
+    def __init__(self, spec: NetworkSpec) -> None:
+        self.net = Network(spec)
+
+    def send(self, t_ns: int, sender: int, receiver: int, kind: str, nbytes: int,
+             resent: bool = False) -> MessageRecord:
+        tr = self.net.send(t_ns, sender, receiver, nbytes)
+        return MessageRecord(t_ns, sender, receiver, kind, nbytes, tr.arrival_ns, tr.fate, resent)
+
+
+Links = IdealLinks | NetworkLinks
+
+
+def arrival_of(m: MessageRecord) -> int:
+    """When ``m`` reaches its receiver; -1 when it never does."""
+    return m.arrival_ns if m.fate else m.t_ns
+
+
+def match_sent(agent: int, reported: Iterable[MessageRecord], sent: Iterable[MessageRecord],
+               what: str) -> list[MessageRecord]:
+    """The links' records of the messages agent ``agent`` reports (in its order), checked to be
+    exactly those the orchestrator put on the links for it (``sent``), each once."""
+    expected = {(m.t_ns, m.sender, m.receiver, m.kind, m.nbytes): m for m in sent}
+    out = []
+    for m in reported:
+        key = (m.t_ns, m.sender, m.receiver, m.kind, m.nbytes)
+        link = expected.pop(key, None)
+        if link is None:
+            raise RunError(f"agent {agent} reported a {m.kind} of {m.nbytes} B from {m.sender} to "
+                           f"{m.receiver} at {m.t_ns} ns in {what}; the links carried no such "
+                           f"message", agent=agent)
+        out.append(link)
+    if expected:
+        m = next(iter(expected.values()))
+        raise RunError(f"agent {agent} did not report the {m.kind} of {m.nbytes} B from "
+                       f"{m.sender} to {m.receiver} at {m.t_ns} ns in {what} (and "
+                       f"{len(expected) - 1} more)", agent=agent)
+    return out

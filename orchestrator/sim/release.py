@@ -1,0 +1,180 @@
+"""Release policies: which of the pending events may be handled now.
+
+An event's `Footprint` names the agents whose state it writes and those it reads (a query reads
+its target; a grant writes its agent and reads its neighbours). Two footprints conflict when one
+writes an agent the other reads or writes. The one readiness rule, used by every protocol:
+
+    an event may be handled once no event before it (in (time, phase, sequence) order) that is
+    still pending or in flight conflicts with it,
+
+and events of one instant and phase that conflict with each other are handled together (the
+same-instant rule: neighbours due at one instant sample together, then plan together).
+
+`Sequential` hands over one instant and phase at a time and waits for every command it causes
+(one instant at a time). `ConservativeParallel` hands over every group that the rule allows,
+while commands are in flight (conservative synchronisation, as Chandy and Misra's, and as ns-3's
+distributed scheduler grants windows): events of different agents whose order cannot change the
+result run at the same time. The events, their order per agent, and every record are those of
+the sequential order; only the number of hand-offs and the wall time change.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+from .events import Event
+
+Item = tuple[int, int, int, Event]     # (t_ns, phase, sequence, event): the queue's order
+
+
+@dataclass(frozen=True, slots=True)
+class Footprint:
+    """The agents an event (or a command in flight) writes and reads."""
+
+    writes: frozenset[int]
+    reads: frozenset[int] = frozenset()
+
+    def __or__(self, other: "Footprint") -> "Footprint":
+        return Footprint(self.writes | other.writes, self.reads | other.reads)
+
+
+def blocked_by(fp: Footprint, writes: set[int], reads: set[int]) -> bool:
+    """Whether ``fp`` conflicts with anything that writes ``writes`` and reads ``reads``."""
+    return not fp.writes.isdisjoint(writes) or not fp.writes.isdisjoint(reads) \
+        or not fp.reads.isdisjoint(writes)
+
+
+class Release(Protocol):
+    """How the environment takes events off its queue."""
+
+    name: str
+    waits: bool       # every command is answered before the next event is handled
+
+    def select(self, queue: list[Item], horizon_ns: int, footprint: Callable[[Event], Footprint],
+               busy_writes: set[int], busy_reads: set[int], n_agents: int) -> list[list[Item]]: ...
+
+
+def _groups_at_front(queue: list[Item], horizon_ns: int):
+    """The queue in order, as runs of items of one (instant, phase), before the horizon."""
+    items = sorted(queue)
+    k, n = 0, len(items)
+    while k < n:
+        t, ph = items[k][0], items[k][1]
+        if t >= horizon_ns:
+            return
+        j = k + 1
+        while j < n and items[j][0] == t and items[j][1] == ph:
+            j += 1
+        yield items[k:j]
+        k = j
+
+
+class Sequential:
+    """One instant and phase at a time: the earliest group, whole."""
+
+    name = "sequential"
+    waits = True
+
+    def select(self, queue: list[Item], horizon_ns: int, footprint: Callable[[Event], Footprint],
+               busy_writes: set[int], busy_reads: set[int], n_agents: int) -> list[list[Item]]:
+        if not queue or queue[0][0] >= horizon_ns:
+            return []
+        t, ph = queue[0][0], queue[0][1]
+        group = []
+        while queue and queue[0][0] == t and queue[0][1] == ph:
+            group.append(heapq.heappop(queue))
+        return [group]
+
+
+class ConservativeParallel:
+    """Every group the readiness rule allows now, earliest first."""
+
+    name = "parallel"
+    waits = False
+
+    def select(self, queue: list[Item], horizon_ns: int, footprint: Callable[[Event], Footprint],
+               busy_writes: set[int], busy_reads: set[int], n_agents: int) -> list[list[Item]]:
+        W, R = set(busy_writes), set(busy_reads)
+        out: list[list[Item]] = []
+        for same in _groups_at_front(queue, horizon_ns):
+            fps = [footprint(it[3]) for it in same]
+            for comp in _components(fps):
+                fp = fps[comp[0]]
+                for c in comp[1:]:
+                    fp = fp | fps[c]
+                if not blocked_by(fp, W, R):
+                    out.append([same[c] for c in comp])
+                W |= fp.writes
+                R |= fp.reads
+            if len(W | R) >= n_agents:   # every agent is taken: nothing further can go
+                break
+        if out:
+            taken = {id(it) for g in out for it in g}
+            queue[:] = [it for it in queue if id(it) not in taken]
+            heapq.heapify(queue)
+        return out
+
+
+def _components(fps: list[Footprint]) -> list[list[int]]:
+    """The indexes of ``fps`` grouped by conflict (connected components), in order."""
+    n = len(fps)
+    if n == 1:
+        return [[0]]
+    parent = list(range(n))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a in range(n):
+        for b in range(a + 1, n):
+            fa, fb = fps[a], fps[b]
+            if not fa.writes.isdisjoint(fb.writes) or not fa.writes.isdisjoint(fb.reads) \
+                    or not fb.writes.isdisjoint(fa.reads):
+                ra, rb = root(a), root(b)
+                if ra != rb:
+                    parent[max(ra, rb)] = min(ra, rb)
+    comps: dict[int, list[int]] = {}
+    for a in range(n):
+        comps.setdefault(root(a), []).append(a)
+    return sorted(comps.values())
+
+
+RELEASES: dict[str, type] = {"sequential": Sequential, "parallel": ConservativeParallel}
+
+
+def conservative_rounds(instants: dict[int, list[int]], adj: dict[int, tuple[int, ...]]) -> int:
+    """How many rounds with a barrier between them the events of a run need under the
+    readiness rule, each event of agent i writing i and reading its neighbours: the parallelism
+    the rule leaves, whatever the machine. From each agent's event instants in time order (its
+    samples, t = 0 included), as a log holds them."""
+    from .events import Sample
+
+    fps = {i: Footprint(frozenset((i,)), frozenset(adj[i])) for i in instants}
+    at = dict.fromkeys(instants, 0)
+    queue: list[Item] = []
+    seq = 0
+    for i in sorted(instants):
+        if instants[i]:
+            queue.append((instants[i][0], 0, seq, Sample(i)))
+            seq += 1
+    heapq.heapify(queue)
+    release = ConservativeParallel()
+    rounds = 0
+    n = len(instants)
+    while True:
+        groups = release.select(queue, 1 << 62, lambda ev: fps[ev.agent], set(), set(), n)
+        if not groups:
+            return rounds
+        rounds += 1
+        for g in groups:
+            for _, _, _, ev in g:
+                i = ev.agent
+                at[i] += 1
+                if at[i] < len(instants[i]):
+                    heapq.heappush(queue, (instants[i][at[i]], 0, seq, Sample(i)))
+                    seq += 1
