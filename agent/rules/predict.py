@@ -21,7 +21,8 @@ import numpy as np
 from .. import triggering as trg
 from ..config import AgentConfig
 from . import Param, Rule, register
-from .predict_math import EMPTY, SCAN_STEP, Firing, Held, Own, Predictor
+from .predict_math import EMPTY, Firing, Held, Own, Predictor
+from .predict_search import SCAN_STEP
 
 __all__ = ["EMPTY", "Firing", "Held", "Own", "PredictState", "Predict"]
 
