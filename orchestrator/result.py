@@ -65,9 +65,10 @@ class RunResult:
     --------
     >>> import orchestrator
     >>> res = orchestrator.run("paper", "st", horizon=0.01)     # doctest: +SKIP
-    >>> res.total_messages, res.path.name                       # doctest: +SKIP
-    (1836, 'paper_st_seed0.mcap')
-    >>> res.load().events["condition"][:3]                      # doctest: +SKIP
+    >>> res.total_messages, res.total_triggers, res.path.name   # doctest: +SKIP
+    (4798, 1113, 'paper_st_seed0.mcap')
+    >>> res.load().D.shape                                      # doctest: +SKIP
+    (11,)
     """
 
     rule: str
