@@ -271,10 +271,40 @@ def _read_source(source: str | Path | None) -> tuple[str, str, str]:
 def load_scenario(source: str | Path | None = None, **overrides) -> Scenario:
     """Load and validate a scenario.
 
-    ``source``: None or ``"paper"`` for the built-in paper scenario, another built-in's name
-    (:func:`builtin_scenarios`), or a path to a TOML file. ``overrides``: as
-    :meth:`Scenario.with_overrides` (``seed``, ``horizon``, ``rule``, ``monitor_period``,
-    ``reading_14``, ``record_period``), applied before validation.
+    Every table is checked at once: all the problems found are reported together.
+
+    Parameters
+    ----------
+    source : str or path, optional
+        None or ``"paper"`` for the built-in paper scenario, another built-in's name
+        (:func:`builtin_scenarios`: ``ring32``, ``ring64``, ``ring128``), or the path of a TOML
+        file (docs/scenario.md).
+    **overrides
+        As :meth:`Scenario.with_overrides`: ``seed``, ``horizon``, ``rule``,
+        ``monitor_period``, ``reading_14``, ``record_period``, applied before validation (None:
+        the file's value). A seed redraws x0, dropping an explicit ``[initial] x``.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario, frozen (arrays read-only); derive others with
+        :meth:`Scenario.with_overrides` and :meth:`Scenario.with_network`.
+
+    Raises
+    ------
+    ScenarioError
+        ``source`` is neither a built-in nor a readable file, is not valid TOML, or holds
+        invalid values; ``problems`` lists each as ``(field, value, expected)``, e.g.
+        ``run.horizon = -1: expected a number > 0``.
+    TypeError
+        An unknown override.
+
+    Examples
+    --------
+    >>> from orchestrator.scenario import load_scenario
+    >>> sc = load_scenario("paper", horizon=0.5)
+    >>> sc.name, sc.n_agents, sc.horizon, sc.rule, sc.x0.shape
+    ('paper', 8, 0.5, 'both', (8, 3))
     """
     text, label, default_name = _read_source(source)
     try:

@@ -183,11 +183,14 @@ def test_the_package_exports_the_function_and_imports_nothing_heavy() -> None:
     assert orchestrator.RunResult.load.__doc__ and "Returns" in orchestrator.run.__doc__
 
 
-@pytest.mark.parametrize("obj", ["run", "RunResult"])
+@pytest.mark.parametrize("obj", ["run", "RunResult", "scenario.load_scenario"])
 def test_the_docstring_examples_show_what_they_give(obj: str, tmp_path: Path, monkeypatch) -> None:
-    """The examples are skipped by doctest (they write logs/ where they run); here they run."""
+    """The examples that write logs/ where they run are skipped by doctest; here they run."""
+    import importlib
+
     monkeypatch.chdir(tmp_path)
-    text = getattr(orchestrator, obj).__doc__.replace("# doctest: +SKIP", "")
+    module, _, name = ("orchestrator." + obj).rpartition(".")
+    text = getattr(importlib.import_module(module), name).__doc__.replace("# doctest: +SKIP", "")
     test = doctest.DocTestParser().get_doctest(text, {}, obj, None, 0)
     runner = doctest.DocTestRunner()
     out: list[str] = []
