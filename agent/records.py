@@ -19,7 +19,10 @@ agents at one grid instant into `StateRecord`s and a `FormationRecord` (p_i need
 
 Every conversion lives here, so the agent core, the recorder, the log reader, replay, sweep and
 the plots agree on field names and order. The log form of each record is byte-for-byte what
-``json.dumps(obj, separators=(",", ":"))`` gives for its fields in the order of `to_json`.
+``json.dumps(obj, separators=(",", ":"))`` gives for its fields in the order of `to_json`; its
+fields and their types are declared once in `orchestrator.log.schema` (the JSON Schemas, the
+reader's checks and `load_run`'s columns come from there), and the reader checks every record
+against that declaration.
 """
 
 from __future__ import annotations

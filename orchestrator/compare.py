@@ -102,7 +102,7 @@ def compare(path_a: str | Path, path_b: str | Path) -> dict[str, Any]:
     Each run's entry says ``completed``, ``virtual_time_reached_s`` and ``incomplete`` (the
     label ``incomplete: stopped at X s of Y s (...)`` or None); a run that did not complete is
     also named in ``notes``. A damaged log raises `LogError` (the comparison needs its records)."""
-    from .logread import open_log, tallies
+    from .log import open_log, tallies
 
     la, lb = open_log(path_a), open_log(path_b)
     ta, tb = tallies(la), tallies(lb)

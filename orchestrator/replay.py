@@ -24,7 +24,7 @@ from agent.records import (COND_INIT, MESSAGE_KINDS, NS, TOPIC_FORMATION, EventR
                            MessageRecord, Record, agent_topics, parse_topic)
 
 from .errors import LogError, RunError
-from .logread import Log, open_log, run_rule
+from .log import Log, open_log, run_rule
 
 #: What --kind accepts: the message kinds, events, and the telemetry channels.
 KINDS = MESSAGE_KINDS + ("event", "state", "formation")
@@ -81,7 +81,7 @@ def selected(log: Log, *, t_from: float | None = None, t_to: float | None = None
 
     ``raw=True`` gives the JSON bytes as recorded instead of the decoded record.
     """
-    from .logread import n_agents
+    from .log import n_agents
 
     ag = set(agents) if agents else None
     topics = _topics(kinds, ag, n_agents(log))
@@ -307,7 +307,7 @@ def check(path: str | Path | Log, *, progress: bool | None = False) -> CheckResu
     """
     from . import simulation
     from .design import design
-    from .logread import n_agents
+    from .log import n_agents
     from .scenario import scenario_from_dict
 
     log = open_log(path)

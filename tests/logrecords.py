@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from agent.records import EventRecord, MessageRecord
-from orchestrator.logread import Log
+from orchestrator.log import Log
 
 
 def records(path: Path) -> tuple[list[EventRecord], list[MessageRecord]]:

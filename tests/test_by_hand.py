@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from agent.records import agent_topics
-from orchestrator import logread, simulation
+from orchestrator import log as logread, simulation
 from orchestrator.simulation import RunOptions, ZenohOptions
 from orchestrator.swarm import free_port
 

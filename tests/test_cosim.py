@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 
 from agent.records import (KIND_PUBLICATION, KIND_QUERY, KIND_REPLY, NS, EventRecord,
                            MessageRecord, agent_topics)
-from orchestrator import logread, simulation
+from orchestrator import log as logread, simulation
 from orchestrator.cli import main as cli_main
 
 SHORT = 0.05

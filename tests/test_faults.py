@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from agent.records import agent_topics
-from orchestrator import logread, simulation, swarm
+from orchestrator import log as logread, simulation, swarm
 from orchestrator.errors import RunError
 from orchestrator.simulation import RunOptions, ZenohOptions
 

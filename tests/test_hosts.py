@@ -27,7 +27,7 @@ import pytest
 
 from agent import credentials
 from agent.records import agent_topics
-from orchestrator import hosts, logread, simulation
+from orchestrator import hosts, log as logread, simulation
 from orchestrator.errors import ScenarioError
 from orchestrator.simulation import RunOptions
 

@@ -22,9 +22,9 @@ import time
 
 import pytest
 
-from orchestrator import live, logread, simulation
+from orchestrator import live, log as logread, simulation
 from orchestrator.errors import LiveError, OrchestratorError
-from orchestrator.recorder import SCHEMAS
+from orchestrator.log import SCHEMAS
 from orchestrator.simulation import RunOptions
 
 SUBPROTOCOL = "foxglove.sdk.v1"

@@ -16,8 +16,9 @@ import pytest
 from mcap.writer import Writer
 
 from agent.records import NS, EventRecord, MessageRecord, agent_topics
-from orchestrator import cli, logread, plot, replay, simulation
-from orchestrator.recorder import PROFILE, SCHEMAS, Recorder
+from orchestrator import cli, plot, replay, simulation
+from orchestrator.log import (PROFILE, SCHEMAS, Recorder, has_summary, iter_records, metadata, open_log,
+                              scan_tallies, tallies)
 
 HORIZON = 0.1
 ROOT = Path(__file__).resolve().parent.parent
@@ -83,8 +84,8 @@ def test_count_table(runs, capsys):
 
 def test_scan_equals_summary(runs):
     for res in runs.values():
-        scanned = logread.scan_tallies(res.path)
-        summary = logread.tallies(res.path)
+        scanned = scan_tallies(res.path)
+        summary = tallies(res.path)
         assert scanned["agents"] == summary["agents"]
         assert scanned["totals"] == summary["totals"]
         assert scanned["settling"] == summary["settling"]
@@ -93,7 +94,7 @@ def test_scan_equals_summary(runs):
 def test_count_without_summary_scans_with_a_warning(runs, capsys, tmp_path):
     res = runs["st"]
     cut = _cut_summary(res.path, tmp_path / "interrupted.mcap")
-    assert not logread.has_summary(cut)
+    assert not has_summary(cut)
     rc, out, err = _main(capsys, "count", cut, "--json")
     assert rc == 0
     assert "warning:" in err and "no summary" in err
@@ -109,7 +110,7 @@ def test_count_of_a_recorder_never_finished(tmp_path, capsys):
     for k in range(60_000):  # enough for a few chunks of 1 MiB to reach the file
         rec.message(MessageRecord(k * 1000, 1 + k % 2, 2 - k % 2, "query", 15))
     rec._f.close()  # the process died: no finish, no summary, the last chunk lost
-    n = sum(1 for _ in logread.iter_records(path))
+    n = sum(1 for _ in iter_records(path))
     assert 0 < n < 60_000
     rc, out, err = _main(capsys, "count", path, "--json")
     assert rc == 0 and "no summary" in err
@@ -129,7 +130,7 @@ def test_count_answers_from_the_summary_fast(tmp_path):
     rec.finish({"tallies": {"rule": "et", "agents": agents,
                             "totals": {"triggers": 0, "messages": n}}})
     t0 = time.perf_counter()
-    t = logread.tallies(path)
+    t = tallies(path)
     took = time.perf_counter() - t0
     assert t["totals"]["messages"] == n and "scanned" not in t
     assert took < 0.5, f"counting took {took:.3f} s"
@@ -146,7 +147,7 @@ def test_replay_timeline_has_every_event_in_order(runs, capsys):
     times = [float(r[0]) for r in rows]
     assert times == sorted(times)
     events = [(int(round(float(r[0]) * 1e9)), int(r[1])) for r in rows if r[2] == "event"]
-    recorded = [(rec["t_ns"], rec["agent"]) for topic, _, rec in logread.iter_records(res.path)
+    recorded = [(rec["t_ns"], rec["agent"]) for topic, _, rec in iter_records(res.path)
                 if topic.endswith("/event")]
     assert events == recorded
     assert len(events) == res.total_triggers + len(res.agents)  # + the initial samples
@@ -175,12 +176,12 @@ def test_replay_filters(runs, capsys):
 def _rewrite(src: Path, dst: Path, edit) -> None:
     """Copy a log record by record through a Recorder; ``edit(record)`` (an `agent.records`
     record) may return a changed one."""
-    meta = logread.metadata(src)
+    meta = metadata(src)
     n = meta["scenario"]["graph"]["n"]
     rec = Recorder(dst, n, {k: meta[k] for k in ("scenario", "design", "run")})
     write = {"EventRecord": rec.event, "MessageRecord": rec.message, "StateRecord": rec.state,
              "FormationRecord": rec.formation, "ErrorRecord": rec.error}
-    for r in logread.open_log(src).typed_records():
+    for r in open_log(src).typed_records():
         r = edit(r)
         write[type(r).__name__](r)
     rec.finish({k: meta[k] for k in ("tallies", "run_info")})
@@ -191,7 +192,7 @@ def test_rewrite_copies_a_log_exactly(runs, tmp_path):
     res = runs["st"]
     copy = tmp_path / "copy.mcap"
     _rewrite(res.path, copy, lambda r: r)
-    assert list(logread.open_log(copy).raw_records()) == list(logread.open_log(res.path).raw_records())
+    assert list(open_log(copy).checked_records()) == list(open_log(res.path).checked_records())
 
 
 def test_replay_check_passes_on_the_untouched_log(runs, capsys):
@@ -230,7 +231,7 @@ def test_replay_publish_reaches_a_subscriber(runs, capsys):
     import zenoh
 
     from agent import keys, zenoh_config
-    from orchestrator.swarm import free_port
+    from orchestrator.launcher import free_port
 
     res = runs["st"]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -247,8 +248,8 @@ def test_replay_publish_reaches_a_subscriber(runs, capsys):
         rc, out, err = _main(capsys, "replay", res.path, "--publish", "--connect", endpoint,
                              "--speed", 0, "--wait", 0.5, "--kind", "event", "--to", 0.05)
         assert rc == 0, err
-        expected = [(keys.replay(res.run_id, topic), data) for topic, _t, data in
-                    logread.open_log(res.path).raw_records(
+        expected = [(keys.replay(res.run_id, topic), data) for topic, _t, data, _rec in
+                    open_log(res.path).checked_records(
                         [f"/agent_{i}/event" for i in range(1, 9)], None, 50_000_000)]
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline:
@@ -283,7 +284,7 @@ def _by_agent(records, n: int, attr: str) -> list[np.ndarray]:
 def test_plot_load_reads_what_the_log_holds(runs, loaded, rule):
     res, rd = runs[rule], loaded[rule]
     n = len(res.agents)
-    log = logread.open_log(res.path)
+    log = open_log(res.path)
     assert (rd.rule, rd.n, rd.horizon, rd.conditions) == (rule, n, HORIZON, list(res.conditions))
     forms = list(log.typed_records(["/formation"]))
     assert len(forms) == int(round(HORIZON / 1e-3)) + 1
@@ -458,6 +459,87 @@ def _foxglove_problems(schema: dict, where: str = "") -> list[str]:
     return problems
 
 
+#: The JSON Schema bytes of each channel as the recorder wrote them before `orchestrator.log.schema`
+#: declared the records once: the declaration must give them byte for byte.
+SCHEMA_BYTES = {
+    "formation_cosim.Message": (
+        '{"title":"formation_cosim.Message","description":"One payload that crossed from one ag'
+        'ent to another.","type":"object","properties":{"t":{"type":"number"},"t_ns":{"type":"i'
+        'nteger"},"sender":{"type":"integer"},"receiver":{"type":"integer"},"kind":{"type":"str'
+        'ing","enum":["query","reply","publication","push"]},"bytes":{"type":"integer"},"fate":'
+        '{"type":"string","enum":["delivered","lost","outage","dropped"]},"arrival_ns":{"type":'
+        '"integer"},"resent":{"type":"boolean"}},"required":["t","t_ns","sender","receiver","ki'
+        'nd","bytes"],"additionalProperties":false}'),
+    "formation_cosim.Event": (
+        '{"title":"formation_cosim.Event","description":"Agent i sampled p_i and updated its co'
+        'ntrol; condition is the paper\'s equation number (\'init\' for the sample at t = 0).","ty'
+        'pe":"object","properties":{"t":{"type":"number"},"t_ns":{"type":"integer"},"agent":{"t'
+        'ype":"integer"},"condition":{"type":"string"},"p_norm":{"type":"number"},"e_norm":{"ty'
+        'pe":"number"},"eps_norm":{"type":"number"},"details":{"type":"object","properties":{"T'
+        '1":{"type":"number"},"T2":{"type":"number"},"phi1":{"type":"number"},"eps_watched":{"t'
+        'ype":"number"}},"additionalProperties":{"type":"number"}},"t_sample_ns":{"type":"integ'
+        'er"},"neighbours":{"type":"array","items":{"type":"integer"}},"ages_ns":{"type":"array'
+        '","items":{"type":"integer"}}},"patternProperties":{"^(next_t|T1|T2)$":{"type":["numbe'
+        'r","null"]}},"required":["t","t_ns","agent","condition","p_norm","e_norm","eps_norm","'
+        'next_t"],"additionalProperties":false}'),
+    "formation_cosim.State": (
+        '{"title":"formation_cosim.State","description":"Telemetry of agent i on the recording '
+        'grid (not agent communication).","type":"object","properties":{"t":{"type":"number"},"'
+        't_ns":{"type":"integer"},"agent":{"type":"integer"},"x":{"type":"array","items":{"type'
+        '":"number"}},"x_hat":{"type":"array","items":{"type":"number"}},"z":{"type":"array","i'
+        'tems":{"type":"number"}},"p_norm":{"type":"number"},"e_norm":{"type":"number"},"eps_no'
+        'rm":{"type":"number"}},"required":["t","t_ns","agent","x","x_hat","z","p_norm","e_norm'
+        '","eps_norm"],"additionalProperties":false}'),
+    "formation_cosim.Formation": (
+        '{"title":"formation_cosim.Formation","description":"Formation error D(t) = max_ij ||z_'
+        'i - z_j|| on the recording grid.","type":"object","properties":{"t":{"type":"number"},'
+        '"t_ns":{"type":"integer"},"D":{"type":"number"}},"required":["t","t_ns","D"],"addition'
+        'alProperties":false}'),
+    "formation_cosim.Error": (
+        '{"title":"formation_cosim.Error","description":"Why the run failed.","type":"object","'
+        'properties":{"t":{"type":"number"},"t_ns":{"type":"integer"},"message":{"type":"string'
+        '"}},"patternProperties":{"^agent$":{"type":["integer","null"]}},"required":["t","t_ns"'
+        ',"agent","message"],"additionalProperties":false}'),
+}
+
+
+def test_the_schema_declaration_gives_the_schemas_of_before():
+    """The JSON Schemas derived from `schema` are those written before, byte for byte, and the
+    recorder writes them (and their channels) in the same order."""
+    from agent.records import dumps
+
+    assert {name: dumps(s).decode() for name, s in SCHEMAS.items()} == SCHEMA_BYTES
+    assert list(SCHEMAS) == list(SCHEMA_BYTES)
+
+
+def test_every_record_kind_passes_its_declared_checks(tmp_path):
+    """What `agent.records` writes for every kind (with and without the network fields) is what
+    the schema declares: the reader's checks and the JSON Schemas both accept it, and the
+    checks refuse a field the schema does not declare."""
+    from agent.records import ErrorRecord, FormationRecord, StateRecord
+    from orchestrator.log.checks import Checker
+
+    recs = {"/agent_1/message": [MessageRecord(1000, 1, 2, "query", 15),
+                                 MessageRecord(1000, 1, 2, "reply", 40, 2000, "delivered", True)],
+            "/agent_2/event": [EventRecord(0, 2, "init", 1.0, 0.5, 0.25),
+                               EventRecord(1000, 2, "55", 1.0, 0.5, 0.25, 3000, {"T1": 1e-6}, 500,
+                                           ((1, 200), (3, -1)))],
+            "/agent_3/state": [StateRecord(1000, 3, [1.0, 2.0], [0.5, 1.0], [0.1, 0.2], 1.0, 0.5, 0.0)],
+            "/formation": [FormationRecord(1000, 2.5)],
+            "/run/error": [ErrorRecord(1000, None, "RunError: stopped"), ErrorRecord(1000, 3, "x")]}
+    check = Checker(3, frozenset({"55", "58", "init"}), 10_000)
+    by_topic = {"message": "formation_cosim.Message", "event": "formation_cosim.Event",
+                "state": "formation_cosim.State", "formation": "formation_cosim.Formation",
+                "error": "formation_cosim.Error"}
+    for topic, rs in recs.items():
+        schema = SCHEMAS[by_topic[topic.rsplit("/", 1)[1]]]
+        for r in rs:
+            obj = json.loads(json.dumps(r.to_json()))
+            assert check(topic, r.t_ns, obj) is None, (topic, r)
+            jsonschema.validate(obj, schema)
+            assert check(topic, r.t_ns, {**obj, "extra": 1}) == "unknown field(s) ['extra']"
+
+
 def test_schemas_are_readable_by_foxglove():
     for name, s in SCHEMAS.items():
         assert _foxglove_problems(s) == [], name
@@ -486,7 +568,7 @@ def test_every_recorded_message_matches_its_schema(runs):
 def test_foxglove_layout_refers_to_recorded_fields(runs):
     layout = json.loads((ROOT / "foxglove" / "formation-cosim.layout.json").read_text())
     topics = {}
-    for topic, _, rec in logread.iter_records(runs["st"].path):
+    for topic, _, rec in iter_records(runs["st"].path):
         topics.setdefault(topic, rec)
     paths = []
     for panel, cfg in layout["configById"].items():

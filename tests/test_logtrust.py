@@ -27,9 +27,11 @@ import pytest
 from mcap.reader import make_reader
 
 from agent.records import NS, EventRecord, MessageRecord
-from orchestrator import cli, logread, plot, simulation
+from orchestrator import cli, plot, simulation
 from orchestrator.errors import LogError, RunError
-from orchestrator.recorder import FLUSH_S, Recorder
+from orchestrator.log import (Log, Recorder, completion, completion_label, has_summary, metadata,
+                              open_log, tallies)
+from orchestrator.log.writer import FLUSH_S
 
 from procs import children
 
@@ -90,22 +92,22 @@ def _parser_once():
 
 
 @pytest.fixture(scope="module")
-def small(paper, tmp_path_factory) -> logread.Log:
+def small(paper, tmp_path_factory) -> Log:
     """The small log, one chunk whatever the machine's load (no flush by wall time meanwhile)."""
-    from orchestrator import recorder
+    from orchestrator.log import writer
 
     sc, dz = paper
     path = tmp_path_factory.mktemp("trust") / "small_st.mcap"
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(recorder, "FLUSH_S", 3600.0)
+        mp.setattr(writer, "FLUSH_S", 3600.0)
         make_small_log(sc, dz, path)
     assert len(_chunk_offsets(path)) == 1
-    return logread.open_log(path)
+    return open_log(path)
 
 
 @pytest.fixture(scope="module")
 def small_tallies(small) -> dict:
-    return logread.tallies(small)
+    return tallies(small)
 
 
 def _chunk_offsets(path: Path) -> list[tuple[int, int]]:
@@ -119,7 +121,7 @@ COMMANDS = [("count", "{} --json"), ("count", "{}"), ("replay", "{}"), ("replay"
             ("compare", "{good} {} --json"), ("compare", "{} {good}"), ("plot", "{} -o {out}")]
 
 
-def _damaged_copy(small: logread.Log, tmp_path: Path, name: str, edit) -> tuple[Path, bytes]:
+def _damaged_copy(small: Log, tmp_path: Path, name: str, edit) -> tuple[Path, bytes]:
     data = bytearray(small.path.read_bytes())
     edit(data)
     p = tmp_path / name
@@ -169,7 +171,7 @@ def test_a_damaged_chunk_is_named_by_every_command(small, small_tallies, capsys,
     with pytest.raises(LogError, match=rf"the chunk at byte {chunk_start}"):
         plot.load(bad)
     with pytest.raises(LogError, match=rf"the chunk at byte {chunk_start}"):
-        list(logread.open_log(bad).typed_records())
+        list(open_log(bad).typed_records())
 
 
 def test_a_damaged_tallies_record_makes_count_fail_too(small, capsys, tmp_path):
@@ -232,7 +234,7 @@ def test_cut_files(small, small_tallies, capsys, tmp_path):
 
 
 # ---------------------------------------------------------------------- records checked
-def _rewrite(src: logread.Log, dst: Path, extra) -> Path:
+def _rewrite(src: Log, dst: Path, extra) -> Path:
     """A log with the metadata of ``src``, its first 50 records and the records ``extra``,
     written by a Recorder (valid CRCs everywhere): what a writer with a bug could produce."""
     meta = src.metadata()
@@ -389,18 +391,18 @@ def test_recorder_flushes_within_a_second(tmp_path):
     try:
         copy = tmp_path / "at_start.mcap"
         shutil.copyfile(path, copy)   # the opening metadata are there before any record
-        assert logread.metadata(copy)["run"]["rule"] == "st"
+        assert metadata(copy)["run"]["rule"] == "st"
         for k in range(100):
             rec.message(MessageRecord(k * 1000, 1, 2, "query", 15))
         time.sleep(FLUSH_S + 0.6)
         shutil.copyfile(path, copy)
-        got = list(logread.open_log(copy).typed_records())
+        got = list(open_log(copy).typed_records())
         assert got == [MessageRecord(k * 1000, 1, 2, "query", 15) for k in range(100)]
-        assert logread.completion(copy).label == ("incomplete: stopped at 9.9e-05 s of ? s "
+        assert completion(copy).label == ("incomplete: stopped at 9.9e-05 s of ? s "
                                                   "(unfinished log (no summary))")
     finally:
         rec.finish()
-    assert logread.has_summary(path)
+    assert has_summary(path)
 
 
 def test_an_interrupt_while_recording_leaves_an_intact_log(tmp_path):
@@ -415,7 +417,7 @@ def test_an_interrupt_while_recording_leaves_an_intact_log(tmp_path):
             rec.message(MessageRecord(k, 1 + k % 8, 1 + (k + 1) % 8, "publication", 45))
             k += 1
     rec.finish()
-    n = sum(1 for _ in logread.open_log(path).raw_records())
+    n = sum(1 for _ in open_log(path).checked_records())
     assert n in (k, k + 1) and n > 10_000   # the one interrupted may have gone in whole
 
 
@@ -444,7 +446,7 @@ def test_sigkilled_run_is_read_up_to_its_last_chunk(tmp_path, capsys):
             proc.wait()
         proc.stderr.close()
     assert proc.returncode == -signal.SIGKILL
-    assert not logread.has_summary(log)
+    assert not has_summary(log)
     rc, out, err = _main(capsys, "count", log, "--json")
     assert rc == 0 and "no summary" in err
     t = json.loads(out)
@@ -455,7 +457,7 @@ def test_sigkilled_run_is_read_up_to_its_last_chunk(tmp_path, capsys):
     assert 0 < reached < 3.0
     assert t["incomplete"] == f"incomplete: stopped at {reached:.6g} s of 3 s (unfinished log (no summary))"
     # the records: every time <= the last recorded; the counts are what a replay of them gives
-    records = list(logread.open_log(log).records())
+    records = list(open_log(log).records())
     assert max(tp for _, tp, _ in records) == round(reached * NS)
     rc, out, err = _main(capsys, "replay", log)
     assert rc == 0 and err.strip().endswith("(unfinished log (no summary))")
@@ -472,7 +474,7 @@ def test_sigkilled_run_is_read_up_to_its_last_chunk(tmp_path, capsys):
     assert sum(events.values()) == t["totals"]["triggers"] + N
     rd = plot.load(log)                                            # the figures' loader reads it
     assert rd.n == N and sum(len(ts) for ts, _ in rd.events.values()) == sum(events.values())
-    assert logread.completion_label(log) == t["incomplete"]
+    assert completion_label(log) == t["incomplete"]
 
 
 # ---------------------------------------------------------------------- partial runs labelled
@@ -505,7 +507,7 @@ def test_partial_runs_are_labelled(paper, small, capsys, tmp_path, exc, why):
     swarm = _StopAt(simulation.make_swarm("inprocess", N), 300, exc)
     with pytest.raises(type(exc)):
         make_small_log(sc, dz, path, horizon=horizon, swarm=swarm)
-    info = logread.metadata(path)["run_info"]
+    info = metadata(path)["run_info"]
     reached = info["virtual_time_reached_s"]
     assert info["completed"] is False and 0 < reached < horizon
     label = f"incomplete: stopped at {reached:.6g} s of {horizon:g} s ({why})"
@@ -522,7 +524,7 @@ def test_partial_runs_are_labelled(paper, small, capsys, tmp_path, exc, why):
     assert c["runs"][1]["incomplete"] == label and f"{c['runs'][1]['label']}: {label}" in c["notes"]
     rc, out, _ = _main(capsys, "compare", small.path, path)
     assert f"note: {c['runs'][1]['label']}: {label}" in out
-    assert logread.completion_label(path) == label and logread.completion_label(small) is None
+    assert completion_label(path) == label and completion_label(small) is None
     # a complete run: completed, no label
     rc, out, _ = _main(capsys, "count", small.path, "--json")
     t = json.loads(out)

@@ -14,7 +14,7 @@ import pytest
 from agent.records import FATE_DELIVERED, FATE_LOST, FATE_OUTAGE, EventRecord
 from orchestrator.design import design
 from orchestrator.errors import ScenarioError
-from orchestrator.logread import Log
+from orchestrator.log import Log
 
 from logrecords import content, records
 from orchestrator.network import (Delay, LinkSpec, Loss, Network, NetworkSpec, Outage, philox_block,

@@ -147,7 +147,7 @@ def _cfg(paper_short, rule: str, agent: int = 1, horizon: float = 0.1, **rule_pa
 
 
 def _events(path: Path) -> list[dict]:
-    from orchestrator.logread import iter_records
+    from orchestrator.log import iter_records
 
     return sorted((r for topic, _, r in iter_records(path) if topic.endswith("/event")),
                   key=lambda r: (r["t_ns"], r["agent"]))

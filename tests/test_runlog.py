@@ -16,10 +16,9 @@ import pytest
 
 from agent.records import (NS, ErrorRecord, EventRecord, FormationRecord, MessageRecord,
                            StateRecord, agent_topics)
-from orchestrator import cli, load_run, logread
+from orchestrator import cli, load_run
 from orchestrator.errors import LogError
-from orchestrator.recorder import Recorder
-from orchestrator.runlog import EVENT_FIELDS, MESSAGE_FIELDS, RunLog
+from orchestrator.log import EVENT_FIELDS, MESSAGE_FIELDS, Recorder, RunLog, open_log
 
 ROOT = Path(__file__).resolve().parent.parent
 SECTION = "## Reading a log in Python"
@@ -67,7 +66,7 @@ def test_readme_example_runs_as_written(readme_dir, monkeypatch):
 
 
 def test_load_run_matches_the_log(run, log_path, capsys):
-    log = logread.open_log(log_path)
+    log = open_log(log_path)
     n_ag = 8
     forms = list(log.typed_records(["/formation"]))
     states = list(log.typed_records(agent_topics(n_ag, ["state"])))
@@ -141,7 +140,7 @@ def test_network_fields_and_errors(tmp_path):
     rec.error(ErrorRecord(2_500, 2, "RunError: agent 2 hung"))
     rec.finish()
     r = load_run(path)
-    typed = list(logread.open_log(path).typed_records(agent_topics(2, ["event"])))
+    typed = list(open_log(path).typed_records(agent_topics(2, ["event"])))
     assert r.events.tolist() == [(e.t_ns, e.agent, e.condition, e.p_norm, e.e_norm, e.eps_norm,
                                   e.next_ns, e.t_sample_ns) for e in typed]
     assert r.events["t_sample_ns"].tolist() == [-1, -1, 2_000]
@@ -165,7 +164,7 @@ def test_a_run_under_a_network(paper, tmp_path):
     res = simulation.run(net, dz, "st", simulation.make_swarm("inprocess", net.n_agents),
                          simulation.RunOptions(path=tmp_path / "net.mcap", progress=False))
     r = load_run(res.path)
-    typed = list(logread.open_log(res.path).typed_records(agent_topics(net.n_agents, ["message"])))
+    typed = list(open_log(res.path).typed_records(agent_topics(net.n_agents, ["message"])))
     assert r.messages.tolist() == [(m.t_ns, m.sender, m.receiver, m.kind, m.nbytes, m.arrival_ns,
                                     m.fate, m.resent) for m in typed]
     totals = r.tallies["totals"]

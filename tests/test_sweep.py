@@ -49,7 +49,7 @@ def small_sweep(tmp_path_factory):
 def test_parallel_sweep_gives_the_same_rows_and_logs(small_sweep, tmp_path) -> None:
     """jobs = 2 (forked workers) against the sequential sweep: the same rows in the same order,
     wall time apart, and logs with the same messages."""
-    from orchestrator import logread
+    from orchestrator import log as logread
 
     seq, seq_out = small_sweep
     par = sweep.run_sweep("paper", ["st", "st-local"], [0, 1], {"kappa": [3.0]}, horizon=0.004,
@@ -83,7 +83,7 @@ def test_sweep_runs_every_combination(small_sweep) -> None:
 
 
 def test_violations_13_counts_the_state_records(small_sweep) -> None:
-    from orchestrator.logread import iter_records
+    from orchestrator.log import iter_records
 
     sw, _ = small_sweep
     r = sw.rows[0]
@@ -136,7 +136,7 @@ def test_parallel_sweep_stops_its_runs_on_sigint(tmp_path) -> None:
     import sys
     import time
 
-    from orchestrator import logread
+    from orchestrator import log as logread
 
     p = subprocess.Popen([sys.executable, "-m", "orchestrator", "sweep", "--rules", "st,et", "--seeds", "0-3",
                           "--horizon", "1.0", "--out", str(tmp_path), "--no-progress", "--jobs", "2"],

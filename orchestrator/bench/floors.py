@@ -38,7 +38,7 @@ def inprocess_floor(events: int, messages: int, out_dir: str | Path) -> dict[str
     from agent import wire
     from agent.records import EventRecord, MessageRecord
 
-    from ..recorder import Recorder
+    from ..log import Recorder
 
     deg = max(1, round(messages / events / 2))          # neighbours queried per event
     path = Path(out_dir) / "floor.mcap"

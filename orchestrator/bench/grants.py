@@ -40,7 +40,7 @@ def barrier_rounds(sc: Any, dz: Any, tmp: Any) -> int:
 
     from .. import simulation
     from ..grants import conservative_rounds
-    from ..logread import Log
+    from ..log import Log
 
     path = tmp / f"{sc.name}_rounds.mcap"
     simulation.run(sc, dz, "st", simulation.make_swarm("inprocess", sc.n_agents),

@@ -29,7 +29,7 @@ def add_parser(sub) -> None:
 
 @pipe_safe
 def run(args: argparse.Namespace) -> int:
-    from .. import logread, report
+    from .. import log as logread, report
 
     # JSON: top-level "completed", "virtual_time_reached_s", "incomplete" (the label or null) and
     # "damage" (where the data section is damaged when the counts come from the summary, or null)

@@ -65,7 +65,7 @@ def _agents(args) -> list[int] | None:
 def run(args: argparse.Namespace) -> int:
     from .. import replay
     from ..errors import LogError
-    from ..logread import open_log
+    from ..log import open_log
 
     log = open_log(args.log)
     if args.check:
@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
                              agents=_agents(args), on_ready=ready)
         print(f"replay: published {res.records} records under {res.prefix}/** in {res.wall_s:.2f} s")
         return 0
-    from ..logread import completion
+    from ..log import completion
 
     kinds = replay.parse_kinds(args.kind)
     print(replay.HEADER)

@@ -1,0 +1,458 @@
+"""The MCAP container of a log: opened, its summary and data section checked, walked record by
+record, its messages read in log-time order with every chunk checked.
+
+- A *finished* log (the recorder called ``finish``) ends with a footer and the closing magic: its
+  summary section is checked against the footer's CRC (its records parsed by the `mcap`
+  library's stream reader), its data section against the DataEnd record's CRC (when the writer
+  computed one) as soon as the file is opened; when that fails, the walk of `Container.locate`
+  says where the damage is.
+- Every chunk read is checked (`framing.decode_chunk`) and, in a finished log, against its
+  chunk index; each message index against the chunk before it; each metadata record against
+  its own checksum.
+- A log without a summary (the run was killed before ``finish``) ends at a record boundary: it is
+  read record by record up to its last chunk. A cut inside a record is a truncated file.
+
+Damage is a `LogError` with one line naming the file and where the damage is.
+"""
+
+from __future__ import annotations
+
+import heapq
+import io
+import struct
+import zlib
+from pathlib import Path
+from typing import Any, BinaryIO, Iterator
+
+from mcap.opcode import Opcode
+from mcap.records import (AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer, Header,
+                          MetadataIndex, Schema, Statistics)
+from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
+
+from ..errors import LogError
+from .checks import one_line
+from .framing import (DATA_END_BYTES, DECODE_ERRORS, FOOTER_BYTES, HEAD, LIBRARY, MAGIC, OP_NAMES,
+                      PROFILE, Damaged, check_message_index, decode_chunk, metadata_record, stream,
+                      why)
+
+#: Records of the data section (outside chunks) a log may hold.
+_DATA_OPS = {Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK,
+             Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT, Opcode.METADATA, Opcode.DATA_END}
+
+
+class Container:
+    """One MCAP file of this tool, opened and checked: magic, header profile, summary and data
+    section CRCs. Attributes: ``path``, ``size`` (bytes), ``finished`` (True when the file has an
+    intact summary section), ``summary`` (the `mcap` Summary or None), ``damage`` (where the data
+    section of a finished log is damaged, or None; every read of records then raises)."""
+
+    def __init__(self, path: str | Path) -> None:
+        p = Path(path)
+        self.path = p
+        if not p.exists():
+            raise LogError(f"{p}: no such file")
+        if p.is_dir():
+            raise LogError(f"{p}: is a directory; expected an MCAP file")
+        self.size = p.stat().st_size
+        self.summary: Summary | None = None
+        self.damage: str | None = None
+        self._data_end: int | None = None    # offset of the DataEnd record (finished logs)
+        self._data_crc = 0
+        self._metadata: dict[str, Any] | None = None
+        self._channels: dict[int, str] | None = None
+        self._last_ns: int | None = None
+        self._verified = False
+        try:
+            with open(p, "rb") as f:
+                if f.read(8) != MAGIC:
+                    raise LogError(f"{p}: not an MCAP file (it does not start with the MCAP magic bytes)")
+                head = f.read(9)
+                if len(head) < 9:
+                    raise LogError(f"{p}: truncated MCAP file ({self.size} bytes, no header record)")
+                op, length = HEAD.unpack(head)
+                if op != Opcode.HEADER or length > self.size - 17:
+                    raise LogError(f"{p}: damaged MCAP file (no header record after the magic bytes)")
+                try:
+                    header = Header.read(stream(f.read(length)))
+                except DECODE_ERRORS as exc:
+                    raise LogError(f"{p}: damaged MCAP file: the header record at byte 8 is damaged "
+                                   f"({why(exc)})") from None
+                self.profile, self.library = header.profile, header.library
+                self._read_summary(f)
+                if self.summary is not None and self._data_crc and not self._data_section_intact(f):
+                    self.damage = self.locate(f)
+        except OSError as exc:
+            raise LogError(f"{p}: cannot read: {one_line(exc)}") from None
+        if self.damage is None and self.profile != PROFILE:
+            raise LogError(f"{p}: an MCAP log of another tool (profile {self.profile!r}, "
+                           f"library {self.library!r}; expected profile {PROFILE!r})")
+        self.finished = self.summary is not None
+
+    # ------------------------------------------------------------------ errors
+    def error(self, d: Damaged) -> LogError:
+        """The one-line `LogError` of damage found while reading."""
+        kind = "truncated" if d.truncated else "damaged"
+        return LogError(f"{self.path}: {kind} MCAP file: {one_line(d.what)}")
+
+    def require_intact(self) -> None:
+        """A `LogError` when the data section of this finished log is damaged."""
+        if self.damage is not None:
+            raise LogError(f"{self.path}: damaged MCAP file: {self.damage}")
+
+    # ------------------------------------------------------------------ summary
+    def _read_summary(self, f: BinaryIO) -> None:
+        """The summary section, checked against the footer's CRC; none when the file has none
+        (it does not end with the closing magic: the writer never finished)."""
+        p = self.path
+        if self.size < 8 + 9 + DATA_END_BYTES + FOOTER_BYTES + 8:
+            return
+        f.seek(self.size - 8)
+        if f.read(8) != MAGIC:  # no closing magic: the writer never finished
+            return
+        foot = self.size - 8 - FOOTER_BYTES
+        f.seek(foot)
+        raw = f.read(FOOTER_BYTES)
+        op, length = HEAD.unpack_from(raw)
+        if op != Opcode.FOOTER or length != FOOTER_BYTES - 9:
+            raise LogError(f"{p}: damaged MCAP file: no footer record at byte {foot}, before the "
+                           "closing magic bytes")
+        footer = Footer.read(stream(raw[9:]))
+        start, offsets = footer.summary_start, footer.summary_offset_start
+        if start == 0:
+            return  # finished without a summary section: read as a stream
+        if not 8 + 9 + DATA_END_BYTES <= start <= foot or (offsets and not start <= offsets <= foot):
+            raise LogError(f"{p}: damaged MCAP file: the footer at byte {foot} points outside the "
+                           f"file (summary at byte {start}, summary offsets at byte {offsets})")
+        f.seek(start)
+        data = f.read(foot - start)
+        if footer.summary_crc and zlib.crc32(raw[:FOOTER_BYTES - 4], zlib.crc32(data)) != footer.summary_crc:
+            raise LogError(f"{p}: damaged MCAP file: the summary section (bytes {start}-{foot + 25}) "
+                           "fails its CRC")
+        summary = Summary()
+        try:
+            reader = StreamReader(io.BytesIO(data + raw + MAGIC), skip_magic=True,
+                                  record_size_limit=len(data) + FOOTER_BYTES)
+            for r in reader.records:
+                if isinstance(r, Schema):
+                    summary.schemas[r.id] = r
+                elif isinstance(r, Channel):
+                    summary.channels[r.id] = r
+                elif isinstance(r, Statistics):
+                    summary.statistics = r
+                elif isinstance(r, ChunkIndex):
+                    summary.chunk_indexes.append(r)
+                elif isinstance(r, MetadataIndex):
+                    summary.metadata_indexes.append(r)
+                elif isinstance(r, AttachmentIndex):
+                    summary.attachment_indexes.append(r)
+        except DECODE_ERRORS as exc:
+            raise LogError(f"{p}: damaged MCAP summary section: {why(exc)}") from None
+        de = start - DATA_END_BYTES
+        f.seek(de)
+        dop, dlen = HEAD.unpack(f.read(9))
+        if dop != Opcode.DATA_END or dlen != 4:
+            raise LogError(f"{p}: damaged MCAP file: no DataEnd record at byte {de}, before the "
+                           f"summary section at byte {start}")
+        dcrc = DataEnd.read(stream(f.read(4))).data_section_crc
+        for ci in summary.chunk_indexes:
+            if not 17 <= ci.chunk_start_offset < ci.chunk_start_offset + ci.chunk_length <= de:
+                raise LogError(f"{p}: damaged MCAP summary section: a chunk index points outside "
+                               f"the data section (byte {ci.chunk_start_offset})")
+        for mi in summary.metadata_indexes:
+            if not 17 <= mi.offset < mi.offset + mi.length <= de:
+                raise LogError(f"{p}: damaged MCAP summary section: a metadata index points outside "
+                               f"the data section (byte {mi.offset})")
+        self.summary, self._data_end, self._data_crc = summary, de, dcrc
+
+    def _data_section_intact(self, f: BinaryIO) -> bool:
+        """Whether the data section (from the magic to the DataEnd record) passes the CRC of its
+        DataEnd record. (The `mcap` stream reader checks it too, but parses every record on the
+        way: ten times slower than a CRC of the bytes, and ``count`` answers in well under a
+        second from a summary.)"""
+        f.seek(0)
+        crc, left = 0, self._data_end or 0
+        while left > 0:
+            block = f.read(min(left, 1 << 20))
+            if not block:
+                break
+            crc = zlib.crc32(block, crc)
+            left -= len(block)
+        return crc == self._data_crc
+
+    def locate(self, f: BinaryIO, crc_failed: bool = True) -> str | None:
+        """Where the data section of a finished log that fails its CRC is damaged (with
+        ``crc_failed=False``: None when no record is found damaged)."""
+        assert self.summary is not None and self._data_end is not None
+        chunks = {ci.chunk_start_offset: ci for ci in self.summary.chunk_indexes}
+        metas = {mi.offset: mi for mi in self.summary.metadata_indexes}
+        seen_chunks: set[int] = set()
+        seen_metas: set[int] = set()
+        try:
+            for off, op, rec in self.walk(f, decode=True, end=self._data_end, chunk_indexes=chunks):
+                if op == Opcode.HEADER and rec != (PROFILE, LIBRARY):
+                    raise Damaged(off, f"the header record at byte {off} is damaged (profile "
+                                       f"{one_line(repr(rec[0]), 40)}, library "
+                                       f"{one_line(repr(rec[1]), 40)})")
+                if op == Opcode.CHUNK:
+                    seen_chunks.add(off)
+                elif op == Opcode.METADATA:
+                    mi = metas.get(off)
+                    if mi is None or mi.name != rec[0]:
+                        raise Damaged(off, f"the metadata record at byte {off} is not the one "
+                                           "the summary's metadata index names")
+                    seen_metas.add(off)
+        except Damaged as d:
+            return one_line(d.what)
+        missing = sorted(set(chunks) - seen_chunks) + sorted(set(metas) - seen_metas)
+        if missing:
+            return f"the summary indexes a record at byte {missing[0]} that the data section does not hold"
+        if not crc_failed:
+            return None
+        return (f"the data section (bytes 0-{self._data_end}) fails its CRC, though every record in "
+                "it that has a checksum of its own is intact (the damage is in the header or in the "
+                f"DataEnd record at byte {self._data_end})")
+
+    def verify(self) -> None:
+        """Check the data section of a finished log whose writer gave it no CRC (logs of older
+        versions of this tool) record by record, as `locate` does; sets ``damage``. (A log with a
+        data section CRC was checked when opened; one without a summary is checked as read.)"""
+        if self.summary is None or self._data_crc or self._verified:
+            return
+        self._verified = True
+        with open(self.path, "rb") as f:
+            where = self.locate(f, crc_failed=False)
+        if where is not None:
+            self.damage = where
+
+    def channel_counts(self) -> dict[str, int] | None:
+        """Messages per topic from the summary's statistics (None without a summary)."""
+        if self.summary is None or self.summary.statistics is None:
+            return None
+        by_id = self.summary.statistics.channel_message_counts
+        return {ch.topic: int(by_id.get(cid, 0)) for cid, ch in self.summary.channels.items()}
+
+    # ------------------------------------------------------------------ the data section
+    def walk(self, f: BinaryIO, *, decode: bool, end: int | None = None,
+             chunk_indexes: dict[int, ChunkIndex] | None = None) -> Iterator[tuple[int, int, Any]]:
+        """The records of the data section read one by one from the start: (offset, opcode, what).
+
+        ``what``: (profile, library) for the header, (name, value, checksummed) for metadata, a
+        `DecodedChunk` for a chunk when ``decode`` (else None), the record for a schema or
+        channel, the CRC for DataEnd (the walk stops there). Raises `Damaged` where the bytes
+        stop making sense, or where a record runs past ``end`` (default: the end of the file)."""
+        end = self.size if end is None else end
+        f.seek(8)
+        off = 8
+        index: dict[int, list[tuple[int, int]]] = {}  # the message index the last chunk implies
+        index_of = 0
+        while off < end:
+            head = f.read(9)
+            if len(head) < 9:
+                raise Damaged(off, f"the record at byte {off} is cut off by the end of the file "
+                                   f"({self.size} bytes)", truncated=True)
+            op, length = HEAD.unpack(head)
+            name = OP_NAMES.get(op, f"opcode 0x{op:02x}")
+            if op not in _DATA_OPS or (op == Opcode.HEADER) != (off == 8):
+                raise Damaged(off, f"no valid record at byte {off} (a {name} record there)")
+            if length > end - off - 9:
+                if end == self.size:
+                    raise Damaged(off, f"the {name} record at byte {off} runs past the end of the "
+                                       f"file ({self.size} bytes)", truncated=True)
+                raise Damaged(off, f"the {name} record at byte {off} ({length} bytes) runs past "
+                                   f"the end of the data section (byte {end})")
+            if op == Opcode.CHUNK and not decode:
+                f.seek(length, io.SEEK_CUR)
+                off += 9 + length
+                continue
+            body = f.read(length)
+            if len(body) < length:
+                raise Damaged(off, f"the {name} record at byte {off} runs past the end of the "
+                                   f"file ({self.size} bytes)", truncated=True)
+            if op != Opcode.MESSAGE_INDEX:
+                index = {}
+            if op == Opcode.HEADER:
+                try:
+                    h = Header.read(stream(body))
+                except DECODE_ERRORS as exc:
+                    raise Damaged(off, f"the header record is damaged: {why(exc)}") from None
+                yield off, op, (h.profile, h.library)
+            elif op == Opcode.METADATA:
+                yield off, op, metadata_record(off, body)
+            elif op == Opcode.CHUNK:
+                ci = None
+                if chunk_indexes is not None:
+                    ci = chunk_indexes.get(off)
+                    if ci is None:
+                        raise Damaged(off, f"the chunk at byte {off} is not in the summary's chunk index")
+                chunk = decode_chunk(off, body, ci)
+                index, index_of = chunk.index, off
+                yield off, op, chunk
+            elif op == Opcode.MESSAGE_INDEX and decode:
+                check_message_index(off, body, index, index_of)
+            elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+                try:
+                    rec = Schema.read(stream(body)) if op == Opcode.SCHEMA else Channel.read(stream(body))
+                except DECODE_ERRORS as exc:
+                    raise Damaged(off, f"the {name} record at byte {off} is damaged: {why(exc)}") from None
+                yield off, op, rec
+            elif op == Opcode.MESSAGE:
+                raise Damaged(off, f"a message record outside any chunk at byte {off}")
+            elif op == Opcode.DATA_END:
+                if length < 4:
+                    raise Damaged(off, f"the DataEnd record at byte {off} is damaged")
+                yield off, op, struct.unpack_from("<I", body)[0]
+                return
+            off += 9 + length
+
+    def unfinished(self, f: BinaryIO, *, decode: bool) -> Iterator[tuple[int, int, Any]]:
+        """`walk` of a log without a summary; a DataEnd record there means its end is damaged."""
+        for off, op, rec in self.walk(f, decode=decode):
+            if op == Opcode.DATA_END:
+                foot = self.size - 8 - FOOTER_BYTES
+                f.seek(max(foot, 0))
+                if foot > off and f.read(1) == bytes([Opcode.FOOTER]):
+                    raise Damaged(self.size - 8, f"the closing magic bytes (at byte "
+                                                 f"{self.size - 8}) are damaged")
+                raise Damaged(off, f"the file ends ({self.size} bytes) after its data section "
+                                   f"(which ends at byte {off}) without a complete summary and "
+                                   "footer", truncated=True)
+            yield off, op, rec
+
+    # ------------------------------------------------------------------ metadata, channels
+    def metadata(self) -> dict[str, Any]:
+        """Every metadata record, ``{"json": ...}`` decoded (from the summary's index if any)."""
+        if self._metadata is not None:
+            return self._metadata
+        out: dict[str, Any] = {}
+        try:
+            with open(self.path, "rb") as f:
+                if self.summary is not None:
+                    for mi in self.summary.metadata_indexes:
+                        f.seek(mi.offset)
+                        raw = f.read(mi.length)
+                        if len(raw) < 9 or HEAD.unpack_from(raw)[0] != Opcode.METADATA:
+                            raise Damaged(mi.offset, f"no metadata record at byte {mi.offset}, "
+                                                     "where the summary's metadata index points")
+                        name, value, checked = metadata_record(mi.offset, raw[9:])
+                        if name != mi.name:
+                            raise Damaged(mi.offset, f"the metadata record at byte {mi.offset} is "
+                                                     f"named {name!r}; its index says {mi.name!r}")
+                        if self.damage is not None and not checked:
+                            self.require_intact()
+                        out[name] = value
+                else:
+                    for _off, op, rec in self.unfinished(f, decode=False):
+                        if op == Opcode.METADATA:
+                            out[rec[0]] = rec[1]
+        except Damaged as d:
+            if self.damage is not None:
+                self.require_intact()
+            raise self.error(d) from None
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot read: {one_line(exc)}") from None
+        self._metadata = out
+        return out
+
+    def channels(self) -> dict[int, str]:
+        """Channel id -> topic (from the summary; from the chunks of a log without one)."""
+        if self._channels is None:
+            if self.summary is not None:
+                self._channels = {cid: c.topic for cid, c in self.summary.channels.items()}
+            else:
+                self.require_intact()
+                chans: dict[int, str] = {}
+                try:
+                    with open(self.path, "rb") as f:
+                        for _off, op, rec in self.unfinished(f, decode=True):
+                            if op == Opcode.CHUNK:
+                                chans.update((c.id, c.topic) for c in rec.channels)
+                            elif op == Opcode.CHANNEL:
+                                chans[rec.id] = rec.topic
+                except Damaged as d:
+                    raise self.error(d) from None
+                self._channels = chans
+        return self._channels
+
+    def last_time_ns(self) -> int:
+        """The largest log time recorded (0 for a log without records): from the summary's
+        statistics, else by a pass over the messages."""
+        if self.summary is not None and self.summary.statistics is not None:
+            return int(self.summary.statistics.message_end_time)
+        if self._last_ns is None:  # (a pass over the messages of an unfinished log sets it)
+            try:
+                for _ in self.messages(set(), None, None):
+                    pass
+            except Damaged as d:
+                raise self.error(d) from None
+            except OSError as exc:
+                raise LogError(f"{self.path}: cannot read: {one_line(exc)}") from None
+        return self._last_ns or 0
+
+    # ------------------------------------------------------------------ messages
+    def messages(self, want: set[str] | None, start_ns: int | None,
+                 end_ns: int | None) -> Iterator[tuple[str, int, bytes, int]]:
+        """(topic, log_time, JSON bytes, offset of its chunk) of the topics ``want`` (None: all)
+        in log-time order (ties in the order written), every chunk checked; ``start_ns``,
+        ``end_ns``: inclusive bounds. Raises `Damaged` and `OSError`: the caller words them."""
+        lo = -1 if start_ns is None else start_ns
+        hi = (1 << 64) if end_ns is None else end_ns
+        with open(self.path, "rb") as f:
+            if self.summary is None:
+                yield from self._stream_messages(f, want, lo, hi)
+                return
+            channels = self.channels()
+            wanted_ids = None if want is None else {cid for cid, tp in channels.items() if tp in want}
+            cis = [ci for ci in self.summary.chunk_indexes
+                   if ci.message_end_time >= lo and ci.message_start_time <= hi
+                   and (wanted_ids is None or not ci.message_index_offsets
+                        or wanted_ids & ci.message_index_offsets.keys())]
+            cis.sort(key=lambda ci: (ci.message_start_time, ci.chunk_start_offset))
+            heap: list[tuple[int, int, int, int, bytes]] = []
+            k = 0
+            while k < len(cis) or heap:
+                while k < len(cis) and (not heap or cis[k].message_start_time <= heap[0][0]):
+                    ci = cis[k]
+                    k += 1
+                    f.seek(ci.chunk_start_offset)
+                    raw = f.read(ci.chunk_length)
+                    off = ci.chunk_start_offset
+                    if len(raw) != ci.chunk_length or HEAD.unpack_from(raw) != (Opcode.CHUNK,
+                                                                                ci.chunk_length - 9):
+                        raise Damaged(off, f"no chunk at byte {off}, where the summary's chunk "
+                                           "index points")
+                    chunk = decode_chunk(off, raw[9:], ci)
+                    for j, (t, cid, data) in enumerate(chunk.messages):
+                        if cid not in channels:
+                            raise Damaged(off, f"the chunk at byte {off} holds a message on "
+                                               f"channel {cid}, which the summary does not declare")
+                        if lo <= t <= hi and (wanted_ids is None or cid in wanted_ids):
+                            heapq.heappush(heap, (t, off, j, cid, data))
+                if heap:
+                    t, off, _j, cid, data = heapq.heappop(heap)
+                    yield channels[cid], t, data, off
+
+    def _stream_messages(self, f: BinaryIO, want: set[str] | None, lo: int,
+                         hi: int) -> Iterator[tuple[str, int, bytes, int]]:
+        """`messages` of a log without a summary: every chunk read in the order written, then
+        sorted by log time (sets ``_last_ns`` and the channels)."""
+        messages: list[tuple[int, int, int, int, bytes]] = []
+        channels: dict[int, str] = {}
+        for off, op, rec in self.unfinished(f, decode=True):
+            if op == Opcode.CHUNK:
+                for c in rec.channels:
+                    channels[c.id] = c.topic
+                for k, (t, cid, data) in enumerate(rec.messages):
+                    if cid not in channels:
+                        raise Damaged(off, f"the chunk at byte {off} holds a message on channel "
+                                           f"{cid}, which no channel record declares")
+                    messages.append((t, off, k, cid, data))
+            elif op == Opcode.CHANNEL:
+                channels[rec.id] = rec.topic
+        self._channels = channels
+        messages.sort(key=lambda m: (m[0], m[1], m[2]))
+        self._last_ns = messages[-1][0] if messages else 0
+        for t, off, _k, cid, data in messages:
+            topic = channels[cid]
+            if lo <= t <= hi and (want is None or topic in want):
+                yield topic, t, data, off

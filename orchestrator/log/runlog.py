@@ -1,0 +1,309 @@
+"""One run's log as numpy arrays: ``load_run(path)`` returns a `RunLog`.
+
+The grid telemetry (``/agent_<i>/state``, ``/formation``) becomes arrays over (agent, time, state
+component); events and messages become numpy structured arrays, one row per record, in log order.
+Everything is read in one pass through `Log.records`, so a log without a summary (an
+interrupted run) is read, and checked, the same way as a finished one. The columns of the
+structured arrays, their dtypes and their values for fields a record lacks are those `schema`
+declares.
+"""
+
+from __future__ import annotations
+
+import gc
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent.records import NS, ErrorRecord, parse_topic
+
+from ..errors import LogError
+from .checks import run_rule
+from .reader import Log, n_agents, open_log
+from .schema import EVENT, MESSAGE, Field, Kind, column_dtype, columns
+
+#: The extra that brings pandas in (`RunLog.to_pandas`).
+PANDAS_HINT = "pip install 'formation-cosim[pandas]'"
+
+#: Columns of `RunLog.events` (condition: a unicode field as wide as the longest condition).
+EVENT_FIELDS = tuple(name for name, _f in columns(EVENT))
+#: Columns of `RunLog.ages`: one row per neighbour value an event used, under a network.
+AGE_FIELDS = ("t_ns", "agent", "neighbour", "age_ns")
+AGE_DTYPE = np.dtype([(c, column_dtype(EVENT.field(f))) for c, f in
+                      zip(AGE_FIELDS, ("t_ns", "agent", "neighbours", "ages_ns"))])
+#: Columns of `RunLog.messages` (kind, fate: unicode fields as wide as the longest value).
+MESSAGE_FIELDS = tuple(name for name, _f in columns(MESSAGE))
+
+
+def _dtype(kind: Kind, widths: dict[str, int]) -> np.dtype:
+    """The dtype of ``kind``'s columns, its unicode ones as wide as ``widths`` says (at least 1)."""
+    out = []
+    for name, f in columns(kind):
+        code = column_dtype(f)
+        out.append((name, f"U{max(1, widths.get(name, 1))}" if code == "U" else code))
+    return np.dtype(out)
+
+
+def event_dtype(cond_width: int = 4) -> np.dtype:
+    """The dtype of `RunLog.events`, conditions up to ``cond_width`` characters."""
+    return _dtype(EVENT, {"condition": cond_width})
+
+
+def message_dtype(kind_width: int = 11, fate_width: int = 9) -> np.dtype:
+    """The dtype of `RunLog.messages`, kinds and fates up to these widths."""
+    return _dtype(MESSAGE, {"kind": kind_width, "fate": fate_width})
+
+
+@dataclass(frozen=True, eq=False)
+class RunLog:
+    """A run read back from its log. Arrays are read-only.
+
+    ``x``, ``x_hat``, ``z``: (agents, T, n), row i-1 is agent i; ``p_norm``, ``e_norm``,
+    ``eps_norm``: (agents, T); ``t`` (s) and ``t_ns``: the recording grid, (T,); ``D``: (T,).
+    ``events`` and ``messages``: structured arrays (`EVENT_FIELDS`, `MESSAGE_FIELDS`) in log
+    order. A message's ``fate`` is "" and its ``arrival_ns`` -1 when the run had no network
+    (it then arrived when sent); an event's ``next_ns`` and ``t_sample_ns`` are -1 when unset.
+    ``completed`` is None when the log has no ``run_info`` (an interrupted run); T is then the
+    number of grid instants that every agent and ``/formation`` recorded.
+    """
+
+    path: Path
+    finished: bool                       # the file has its summary section
+    metadata: dict[str, Any]             # every metadata record, as stored
+    scenario: dict[str, Any]             # the resolved scenario (Scenario.to_dict())
+    design: dict[str, Any]
+    tallies: dict[str, Any] | None       # what `count --json` prints (None: unfinished log)
+    rule: str | None
+    mode: str | None
+    conditions: tuple[str, ...]
+    run_id: str | None
+    transport: str | None
+    completed: bool | None
+    virtual_time_reached_s: float | None
+    horizon: float | None
+    t_ns: np.ndarray
+    t: np.ndarray
+    x: np.ndarray
+    x_hat: np.ndarray
+    z: np.ndarray
+    p_norm: np.ndarray
+    e_norm: np.ndarray
+    eps_norm: np.ndarray
+    D: np.ndarray
+    events: np.ndarray
+    messages: np.ndarray
+    errors: tuple[ErrorRecord, ...] = field(default=())
+    #: under a network: the age of each neighbour value each event used (-1: never heard)
+    ages: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=AGE_DTYPE))
+
+    def __repr__(self) -> str:
+        return (f"RunLog({str(self.path)!r}, rule={self.rule!r}, agents={self.n_agents}, "
+                f"T={self.t.size}, events={len(self.events)}, messages={len(self.messages)})")
+
+    @property
+    def n_agents(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def n(self) -> int:
+        """The state dimension."""
+        return self.x.shape[2]
+
+    @property
+    def settling(self) -> dict:
+        """Settling times and D(0), peak and final D, as the run's tallies compute them."""
+        from ..metrics import settling_report
+
+        return settling_report(self.t, self.D)
+
+    def to_scenario(self):
+        """The `Scenario` rebuilt (and validated) from the log's scenario metadata."""
+        from ..scenario import scenario_from_dict
+
+        if not self.scenario:
+            raise LogError(f"{self.path}: no 'scenario' metadata in the log")
+        return scenario_from_dict(self.scenario, source=f"{self.path} (scenario metadata)")
+
+    def to_pandas(self) -> dict[str, Any]:
+        """DataFrames ``states`` (one row per agent and grid instant), ``formation``,
+        ``events`` and ``messages``, each with a ``t`` column in seconds. Needs pandas."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError(f"RunLog.to_pandas needs pandas: {PANDAS_HINT}") from None
+        N, T, n = self.x.shape
+        states: dict[str, Any] = {"t_ns": np.tile(self.t_ns, N), "t": np.tile(self.t, N),
+                                  "agent": np.repeat(np.arange(1, N + 1), T)}
+        for key in ("x", "x_hat", "z"):
+            flat = getattr(self, key).reshape(N * T, n)
+            for d in range(n):
+                states[f"{key}{d}"] = flat[:, d]
+        for key in ("p_norm", "e_norm", "eps_norm"):
+            states[key] = getattr(self, key).reshape(N * T)
+
+        def table(a: np.ndarray) -> Any:
+            df = pd.DataFrame({name: a[name] for name in a.dtype.names})
+            df.insert(1, "t", a["t_ns"] / NS)
+            return df
+
+        return {"states": pd.DataFrame(states),
+                "formation": pd.DataFrame({"t_ns": self.t_ns, "t": self.t, "D": self.D}),
+                "events": table(self.events), "messages": table(self.messages)}
+
+
+# ---------------------------------------------------------------------- reading
+def _width(values: list[str]) -> int:
+    """The length of the longest string (0: none, or all empty)."""
+    return max(map(len, set(values)), default=0)
+
+
+def _column(f: Field, recs: list[dict]) -> list:
+    """The values of field ``f`` of every record (its declared default where a record lacks it;
+    a time in s as ns, -1 for null)."""
+    if f.ns:
+        v = np.array([np.nan if (x := r.get(f.name)) is None else x for r in recs], dtype=float)
+        return np.where(np.isnan(v), -1, np.rint(np.nan_to_num(v, nan=0.0) * NS))  # type: ignore[return-value]
+    name = f.name
+    if f.required:
+        return [r[name] for r in recs]
+    default = f.default
+    return [r.get(name, default) for r in recs]
+
+
+def _table(kind: Kind, recs: list[dict]) -> np.ndarray:
+    """One row per record of ``kind``, in the order given, its columns as `schema` declares them."""
+    cols = columns(kind)
+    values = {name: _column(f, recs) for name, f in cols}
+    widths = {name: _width(values[name]) for name, f in cols if column_dtype(f) == "U"}
+    out = np.empty(len(recs), dtype=_dtype(kind, widths))
+    for name, v in values.items():
+        out[name] = v
+    return out
+
+
+def _events(recs: list[dict]) -> np.ndarray:
+    return _table(EVENT, recs)
+
+
+def _ages(recs: list[dict]) -> np.ndarray:
+    rows = [(r["t_ns"], r["agent"], j, a) for r in recs if "ages_ns" in r
+            for j, a in zip(r.get("neighbours") or (), r["ages_ns"])]
+    return np.array(rows, dtype=AGE_DTYPE) if rows else np.empty(0, dtype=AGE_DTYPE)
+
+
+def _messages(recs: list[dict]) -> np.ndarray:
+    return _table(MESSAGE, recs)
+
+
+def _readonly(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.setflags(write=False)
+
+
+def load_run(path: str | Path | Log) -> RunLog:
+    """Read a log of `python -m orchestrator run` into a `RunLog` (one pass over the file).
+
+    A `LogError` when the file is not such a log, is damaged, or holds records of another shape.
+    """
+    # The hundreds of thousands of small records of a large log hold no reference cycles: the
+    # cyclic collector, which would walk them again and again as they pile up, is paused
+    # meanwhile (5 to 10 % of the time on the paper's ET log).
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _load(open_log(path))
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _load(log: Log) -> RunLog:
+    meta = log.metadata()
+    run = meta.get("run") or {}
+    info = meta.get("run_info") or {}
+    sc = meta.get("scenario") if isinstance(meta.get("scenario"), dict) else {}
+    N = n_agents(log)
+
+    # one pass: the decoded records, by kind (events and messages of all agents in log order)
+    evts: list[dict] = []
+    msgs: list[dict] = []
+    states: dict[int, list[dict]] = {}
+    forms: list[dict] = []
+    errs: list[dict] = []
+    bucket_of: dict[str, list[dict] | None] = {}
+    last_ns = None
+    for name, last_ns, rec in log.records():
+        b = bucket_of.get(name, False)
+        if b is False:
+            agent, chan = parse_topic(name)
+            if chan == "message":
+                b = msgs
+            elif chan == "event":
+                b = evts
+            elif chan == "state" and agent is not None:
+                b = states.setdefault(agent, [])
+            elif chan == "formation":
+                b = forms
+            elif chan == "error":
+                b = errs
+            else:
+                b = None
+            bucket_of[name] = b
+        if b is not None:
+            b.append(rec)
+
+    try:
+        events = _events(evts)
+        ages = _ages(evts)
+        messages = _messages(msgs)
+        errors = tuple(ErrorRecord.from_json(r) for r in errs)
+        st = {i: states.get(i, []) for i in range(1, N + 1)}
+        n = _state_dim(sc, st)
+        T = min([len(forms)] + [len(v) for v in st.values()]) if N else 0
+        t_ns = np.array([r["t_ns"] for r in forms[:T]], dtype=np.int64)
+        D = np.array([r["D"] for r in forms[:T]], dtype=float)
+        arrays = {}
+        for key in ("x", "x_hat", "z"):
+            a = np.empty((N, T, n))
+            for i in range(1, N + 1):
+                if T:
+                    a[i - 1] = [r[key] for r in st[i][:T]]
+            arrays[key] = a
+        for key in ("p_norm", "e_norm", "eps_norm"):
+            arrays[key] = np.array([[r[key] for r in st[i][:T]] for i in range(1, N + 1)],
+                                   dtype=float).reshape(N, T)
+        for i in range(1, N + 1):
+            if T and [r["t_ns"] for r in st[i][:T]] != t_ns.tolist():
+                raise LogError(f"{log.path}: the /agent_{i}/state records are not on the grid "
+                               "of the /formation records")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise LogError(f"{log.path}: records that are not of this tool: "
+                       f"{type(exc).__name__}: {exc}") from None
+    t = t_ns / NS
+    _readonly(t_ns, t, D, events, messages, ages, *arrays.values())
+    reached = info.get("virtual_time_reached_s")
+    if reached is None and last_ns is not None:
+        reached = last_ns / NS
+    horizon = (sc.get("run") or {}).get("horizon")
+    return RunLog(
+        path=log.path, finished=log.finished, metadata=meta, scenario=sc,
+        design=meta.get("design") or {}, tallies=meta.get("tallies"),
+        rule=run_rule(run), mode=run.get("mode"), conditions=tuple(run.get("conditions") or ()),
+        run_id=info.get("run_id"), transport=info.get("transport"),
+        completed=None if "completed" not in info else bool(info["completed"]),
+        virtual_time_reached_s=None if reached is None else float(reached),
+        horizon=None if horizon is None else float(horizon),
+        t_ns=t_ns, t=t, D=D, events=events, messages=messages, errors=errors, ages=ages, **arrays)
+
+
+def _state_dim(sc: dict, st: dict[int, list[dict]]) -> int:
+    """n, from the first state record, else the scenario's A (0 when neither says)."""
+    for recs in st.values():
+        if recs:
+            return len(recs[0]["x"])
+    try:
+        return len(sc["model"]["A"])
+    except (KeyError, TypeError):
+        return 0
