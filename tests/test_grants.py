@@ -1,4 +1,4 @@
-"""Conservative parallel grants: which agents a round grants, and that the log is the sequential
+"""Conservative parallel release: the log is the sequential
 order's, record for record and in the same file order, over both transports, with and without
 a network.
 
@@ -18,7 +18,6 @@ from mcap.reader import make_reader
 from orchestrator import simulation
 from orchestrator.bench.runs import ring_scenario
 from orchestrator.design import design
-from orchestrator.grants import parallel_batch
 from logrecords import records
 
 
@@ -35,45 +34,7 @@ def run(sc, dz, path: Path, *, transport: str = "inprocess", sequential: bool = 
                           simulation.RunOptions(path=path, progress=False, sequential=sequential))
 
 
-# ---------------------------------------------------------------------- which agents a round grants
 PATH3 = {1: (2,), 2: (1, 3), 3: (2,)}          # 1 - 2 - 3
-RING4 = {1: (2, 4), 2: (1, 3), 3: (2, 4), 4: (3, 1)}
-
-
-@pytest.mark.parametrize("pending, adj, expected", [
-    ({1: 5, 2: 7, 3: 5}, PATH3, [1, 3]),        # both ends before the middle: together
-    ({1: 5, 2: 5, 3: 9}, PATH3, [1, 2]),        # same-instant neighbours: one round, no 3
-    ({1: 5, 2: 5, 3: 4}, PATH3, [3]),           # 2 waits for 3; 1 waits for 2, due with it
-    ({1: 3, 2: 3, 3: 3}, PATH3, [1, 2, 3]),     # all at one instant, as sequentially
-    ({1: 1, 2: 2, 3: 1, 4: 2}, RING4, [1, 3]),  # opposite corners of the ring
-    ({1: 1, 2: 1, 3: 1, 4: 0}, RING4, [4]),     # 1 and 3 wait for 4; 2, due with them, waits too
-])
-def test_a_round_grants_agents_no_neighbour_of_which_comes_first(pending, adj, expected) -> None:
-    assert parallel_batch(pending, adj, 100) == expected
-
-
-def test_a_round_leaves_out_instants_at_or_past_the_horizon_and_stops_when_none_is_left() -> None:
-    assert parallel_batch({1: 100, 2: 7, 3: 100}, PATH3, 100) == [2]
-    assert parallel_batch({1: 100, 2: 101, 3: 100}, PATH3, 100) == []
-
-
-def test_every_round_has_the_earliest_instants_and_no_two_neighbours_at_different_ones() -> None:
-    import random
-
-    rng = random.Random(7)
-    ring = {i: ((i - 2) % 12 + 1, i % 12 + 1) for i in range(1, 13)}
-    for _ in range(500):
-        pending = {i: rng.randrange(4) for i in ring}
-        batch = parallel_batch(pending, ring, 100)
-        first = min(pending.values())
-        assert {i for i, t in pending.items() if t == first} <= set(batch)
-        for i in batch:
-            assert all(pending[j] >= pending[i] for j in ring[i])
-            assert all(j in batch for j in ring[i] if pending[j] == pending[i])
-        # looking only at some agents finds those of the whole batch among them
-        among = set(rng.sample(sorted(ring), 4))
-        part = parallel_batch(pending, ring, 100, among=among)
-        assert set(part) <= set(batch) and among & set(batch) <= set(part)
 
 
 # ---------------------------------------------------------------------- the same log
@@ -101,8 +62,14 @@ def test_parallel_rounds_write_the_sequential_log_in_fewer_rounds(
     assert seq.grants["order"] == "sequential" and par.grants["order"] == "parallel"
     events = par.total_triggers + sc.n_agents
     assert events > 400
-    # sequentially, a round per instant at which some agent has an event
-    assert seq.grants["rounds"] == len({e.t_ns for e in records(seq_path)[0]})
+    # sequentially, a hand-off per instant at which some agent has an event, and a second one
+    # (the plans) at each instant where neighbours sample together
+    by_t: dict[int, set[int]] = {}
+    for e in records(seq_path)[0]:
+        by_t.setdefault(e.t_ns, set()).add(e.agent)
+    adj = {i: {j for j, _ in sc.graph.neighbours(i)} for i in range(1, sc.n_agents + 1)}
+    together = sum(1 for agents in by_t.values() if any(adj[i] & agents for i in agents))
+    assert seq.grants["rounds"] == len(by_t) + together
     assert events / par.grants["rounds"] > events_per_round
     a, b = file_order(seq_path), file_order(tmp_path / "par.mcap")
     assert a == b                                 # every record, log time and place in the file
@@ -163,7 +130,7 @@ def test_every_log_is_in_log_time_order(paper, tmp_path) -> None:
 
 
 def test_conservative_rounds_of_a_log_are_the_sequential_rounds_at_most_and_by_hand() -> None:
-    from orchestrator.grants import conservative_rounds
+    from orchestrator.sim import conservative_rounds
 
     # 1 - 2 - 3: 1 and 3 at 0, 5; 2 at 0, 3. Rounds: {1,2,3} at 0; {2} at 3; {1,3} at 5.
     assert conservative_rounds({1: [0, 5], 2: [0, 3], 3: [0, 5]}, PATH3) == 3
@@ -172,7 +139,7 @@ def test_conservative_rounds_of_a_log_are_the_sequential_rounds_at_most_and_by_h
 
 
 def test_a_runs_conservative_rounds_are_fewer_than_its_instants(paper, ring32, sequential_logs) -> None:
-    from orchestrator.grants import conservative_rounds
+    from orchestrator.sim import conservative_rounds
 
     for name, sc in (("paper", paper[0]), ("ring32", ring32[0])):
         path, seq = sequential_logs[name]

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from agent.records import KIND_PUSH
-from orchestrator import predloop
-from orchestrator.clock import Clock, to_ns
+from agent.units import to_ns
+from orchestrator.sim import Environment, IdealLinks, Sequential
+from orchestrator.sim.protocols import Predictive
 from orchestrator.scenario import scenario_from_dict
 from orchestrator.simulation import RunOptions, build_configs, make_swarm, run
 from orchestrator.sweep import scenario_with
@@ -36,30 +37,39 @@ def test_without_innovation_the_prediction_is_exact(exact) -> None:
     sc, ds = exact
     swarm = make_swarm("inprocess", sc.n_agents)
     swarm.start(build_configs(sc, ds, "predict", swarm.run))
-    clock = Clock(to_ns(sc.horizon))
     nbrs = {i: tuple(sc.graph.neighbours(i)) for i in range(1, sc.n_agents + 1)}
     worst = [0.0]
     checked = [0]
     pushes: list[tuple[int, int]] = []
     controls: set[tuple[int, int]] = set()
 
-    def absorb(reports) -> None:
-        t = clock.now
-        cores = {i: rt.core for i, rt in swarm.runtimes.items()}
-        z = {i: c._own(t)[3] for i, c in cores.items()}
-        for i, rep in reports.items():
-            pushes.extend((m[0], m[1]) for m in rep.messages if m[3] == KIND_PUSH)
-            controls.update((e[0], i) for e in rep.events)
-        if t == 0:
-            return   # mid-way through the initial pushes
-        for i, c in cores.items():
-            p_true = sum(w * (z[j] - z[i]) for j, w in nbrs[i])
-            p_tilde = c.rule.p_tilde(t, c._state())
-            worst[0] = max(worst[0], float(np.linalg.norm(p_tilde - p_true) / np.linalg.norm(p_true)))
-            checked[0] += 1
+    class Probe:
+        """Books that look at every agent's prediction each time the run settles its records."""
 
+        verdict = None
+
+        def add(self, agent, events=(), messages=(), samples=()) -> None:
+            pushes.extend((m.t_ns, m.sender) for m in messages if m.kind == KIND_PUSH)
+            controls.update((e.t_ns, agent) for e in events)
+
+        def release(self, upto_ns: int) -> None:
+            pass
+
+        def settle(self) -> None:
+            t = env.now
+            if t == 0:
+                return   # mid-way through the initial pushes
+            cores = {i: rt.core for i, rt in swarm.runtimes.items()}
+            z = {i: c._own(t)[3] for i, c in cores.items()}
+            for i, c in cores.items():
+                p_true = sum(w * (z[j] - z[i]) for j, w in nbrs[i])
+                p_tilde = c.rule.p_tilde(t, c._state())
+                worst[0] = max(worst[0], float(np.linalg.norm(p_tilde - p_true) / np.linalg.norm(p_true)))
+                checked[0] += 1
+
+    env = Environment(swarm, Probe(), nbrs, to_ns(sc.horizon), Sequential(), IdealLinks())
     try:
-        predloop.run_loop(swarm, clock, nbrs, absorb, None)
+        env.run(Predictive(env.adj))
     finally:
         swarm.close()
     assert checked[0] > 500

@@ -21,7 +21,7 @@ def cfg(paper):
     """Agent 1 of the paper scenario, as `orchestrator.simulation.build_configs` makes it (built
     here from the scenario and its design alone)."""
     from agent.config import AgentConfig
-    from orchestrator.clock import to_ns
+    from agent.units import to_ns
 
     sc, d = paper
     return AgentConfig(

@@ -8,7 +8,7 @@ sequential). The CPU floor of the parallel runs (CPU time of every process per e
 cores) says how close a run comes to what the machine's cores allow.
 
 The parallelism the conservative rule leaves is a property of the run, not of the machine:
-``events_per_round`` is the events over the rounds of `orchestrator.grants.conservative_rounds`
+``events_per_round`` is the events over the rounds of `orchestrator.sim.conservative_rounds`
 (barrier rounds, computed from the run's event instants). The projection to k cores is a model,
 said as one: events run ``events_per_round`` at a time, each taking the wall time of a sequential
 event (measured here), unless the CPU per event (measured in the parallel runs) over k cores is
@@ -39,7 +39,7 @@ def barrier_rounds(sc: Any, dz: Any, tmp: Any) -> int:
     from agent.records import EventRecord
 
     from .. import simulation
-    from ..grants import conservative_rounds
+    from ..sim import conservative_rounds
     from ..log import Log
 
     path = tmp / f"{sc.name}_rounds.mcap"
