@@ -86,7 +86,8 @@ class Runtime:
     def _error(self, text: str, culprit: int = -1) -> wire.Report:
         if self.core is not None:
             return self.core.take_report(error=text, culprit=culprit)
-        return wire.Report(self.run, self.agent_id, text, culprit, -1, [], [], [])
+        return wire.Report(run=self.run, agent=self.agent_id, error=text, culprit=culprit,
+                           next_ns=-1, events=[], messages=[], telemetry=[])
 
     def _need_core(self) -> AgentCore:
         if self.core is None:
@@ -103,7 +104,8 @@ class Runtime:
         if isinstance(cmd, wire.Stop):
             self.stopped = True
             return self.core.take_report() if self.core else wire.Report(
-                self.run, self.agent_id, None, -1, -1, [], [], [])
+                run=self.run, agent=self.agent_id, error=None, culprit=-1, next_ns=-1,
+                events=[], messages=[], telemetry=[])
         core = self._need_core()
         if isinstance(cmd, wire.Grant):
             core.grant(cmd.t_ns, cmd.cotriggered, self.net)
