@@ -1,9 +1,12 @@
 """Text tables of runs: triggers per agent by condition (the paper's Tables 1 and 2), messages,
-settling times, and the saving of one run against another."""
+settling times, the saving of one run against another, and a sweep's runs with their sums."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any, Iterable
+
+if TYPE_CHECKING:
+    from .sweep import Sweep
 
 
 def _fmt_s(v: float | None) -> str:
@@ -149,6 +152,64 @@ def compare_table(c: dict[str, Any]) -> str:
     for n in c.get("notes", []):
         lines.append(f"note: {n}")
     return "\n".join(lines)
+
+
+def _s(v: float | None) -> str:
+    """Seconds to three decimals, or ``-`` for never (a run that did not settle)."""
+    return "-" if v is None else f"{v:.3f}"
+
+
+def sweep_table(sw: Sweep) -> str:
+    """A sweep (`orchestrator.sweep.Sweep`): one line per run, then the sums per rule (and
+    parameters) with the saving against st."""
+    pnames = list(sw.params)
+    net = any(r.lost is not None for r in sw.rows)
+    head = (["rule", "seed"] + pnames + ["messages"] + (["lost", "age ms"] if net else [])
+            + ["events", "by condition", "settle5%D0", "settle2%D0", "D_final", "viol(13)", "wall s"])
+    body = []
+    for r in sw.rows:
+        conds = " ".join(f"{c}:{k}" for c, k in r.by_condition.items())
+        final = (f"diverged@{r.diverged_at:.3g}s" if r.diverged_at is not None
+                 else f"{r.D_final:.4g}" if r.D_final is not None else "-")
+        extra = ([str(r.lost) if r.lost is not None else "-",
+                  f"{1e3 * r.age_mean_s:.3g}" if r.age_mean_s is not None else "-"] if net else [])
+        body.append([r.rule, str(r.seed)] + [f"{r.params[p]:g}" for p in pnames] + [str(r.messages)]
+                    + extra + [str(r.events), conds, _s(r.settling_5pct_D0), _s(r.settling_2pct_D0),
+                               final, f"{r.violations_13}/{r.samples}", f"{r.wall_time_s:.1f}"])
+    lines = [f"sweep of {sw.scenario}, horizon {sw.horizon:g} s, {sw.transport}, seeds "
+             f"{','.join(map(str, sw.seeds))}"]
+    lines += _columns(head, body)
+    summ = sw.summary()
+    if summ:
+        lines.append("")
+        lines.append(f"sums over seeds {','.join(map(str, sw.seeds))}")
+        h2 = ["rule"] + pnames + ["messages", "events", "viol(13)", "diverged", "saving", "vs"]
+        b2 = []
+        for g in summ:
+            sv = g["message_saving_vs_reference"]
+            b2.append([g["rule"]] + [f"{g['params'][p]:g}" for p in pnames] + [
+                str(g["messages"]), str(g["events"]), str(g["violations_13"]),
+                f"{g['diverged']}/{g['runs']}",
+                "-" if sv is None or g["rule"] == g["reference"] else f"{100 * sv:+.1f}%",
+                g["reference"] or "-"])
+        lines += _columns(h2, b2)
+    return "\n".join(lines)
+
+
+#: Columns of `sweep_table` aligned to the left (names); the others are numbers, to the right.
+_LEFT = ("rule", "by condition", "vs")
+
+
+def _columns(head: list[str], body: Iterable[list[str]]) -> list[str]:
+    """Aligned text columns: names and conditions to the left, numbers to the right."""
+    body = list(body)
+    widths = [max([len(head[c])] + [len(row[c]) for row in body]) for c in range(len(head))]
+
+    def fmt(row: list[str]) -> str:
+        return "  ".join(v.ljust(w) if head[c] in _LEFT else v.rjust(w)
+                         for c, (v, w) in enumerate(zip(row, widths))).rstrip()
+
+    return [fmt(head)] + [fmt(r) for r in body]
 
 
 def pipe_safe(run):
