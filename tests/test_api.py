@@ -70,6 +70,15 @@ def test_run_is_the_golden_log_ideal_and_under_a_network(tmp_path: Path) -> None
     assert net["loss"] == 0.1 and net["retries"] == 1
 
 
+def test_over_zenoh_it_is_the_golden_log(tmp_path: Path) -> None:
+    """transport="zenoh": one process per agent, the stored log of that run."""
+    res = orchestrator.run("paper", "st", horizon=0.02, transport="zenoh", run_id=RUN_ID,
+                           network=log_digests.ROUGH, out=tmp_path / "zenoh.mcap")
+    assert res.transport == "zenoh"
+    assert log_digests.content_digest(res.path) == _golden(
+        "paper/st/seed0/0.02s/rough/zenoh/parallel")
+
+
 def test_run_is_the_command_line_log(tmp_path: Path) -> None:
     """``python -m orchestrator run --rule et ...`` and ``orchestrator.run("paper", "et", ...)``
     write the same records, and name the log alike."""
