@@ -12,7 +12,7 @@ EXAMPLES = """examples:
 """
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plot", help="PNG figures of a log (two logs: overlaid)",
                        description="PNG figures of one run, or of two runs overlaid (solid: the "
                                    "first, dashed: the second): formation_error (paper Figs. 2/4), "

@@ -33,7 +33,7 @@ def _jobs(text: str) -> int:
     return n or (os.cpu_count() or 1)
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("sweep", help="run several rules, seeds and parameter values; one table",
                        description="Run every combination of rules, seeds and parameter values on "
                                    "one scenario (in-process by default) and print messages, events, "
