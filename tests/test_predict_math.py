@@ -1,6 +1,7 @@
 """The math of the rule ``predict`` (agent/rules/predict_math.py): the predictions, the error d a
 neighbour makes about an agent, the conditions at one instant, and the first instant at which
-one of them holds, against independent computations and against scans of every nanosecond."""
+one of them holds (agent/rules/predict_search.py), against independent computations and against
+scans of every nanosecond."""
 
 from __future__ import annotations
 
