@@ -188,7 +188,7 @@ class _Live:
     delta: np.ndarray             # per live condition: the constant threshold
     fires: Callable[[int], Firing]
     stats: dict[str, int]         # cells scanned, refinements, `fires` calls (counted here)
-    thr: np.ndarray = None        # delta - slack, set per chunk
+    thr: np.ndarray | None = None  # delta - slack, set per chunk
 
 
 class CrossingSearch:
