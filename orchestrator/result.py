@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .runlog import RunLog
+    from .log import RunLog
 
 
 @dataclass(frozen=True)
