@@ -53,16 +53,18 @@ def _scenario(scenario: Any, settings: dict[str, Any]) -> Scenario:
     from .scenario import Scenario, builtin_scenarios, load_scenario
 
     given = {k for k, v in settings.items() if v is not None}
+    if not isinstance(scenario, Scenario):
+        given.add("scenario")  # a problem reading the source is the scenario argument's
     try:
         if isinstance(scenario, Scenario):
             return scenario.with_overrides(**settings)
         if isinstance(scenario, (str, os.PathLike)):
             return load_scenario(scenario, **settings)
     except ScenarioError as exc:
-        raise _renamed(exc, given | ({"scenario"} if not isinstance(scenario, Scenario) else set())) \
-            from None
-    raise _bad("scenario", scenario, "expected a built-in name (" + ", ".join(builtin_scenarios())
-               + "), a path to a TOML file, or a Scenario (orchestrator.scenario.load_scenario)")
+        raise _renamed(exc, given) from None
+    raise _bad("scenario", scenario,
+               "expected a built-in name (" + ", ".join(builtin_scenarios()) + "), a path to a "
+               "TOML file, or a Scenario (orchestrator.scenario.load_scenario)")
 
 
 def _rule(rule: Any) -> str:
@@ -75,8 +77,8 @@ def _rule(rule: Any) -> str:
         raise _bad("rule", rule, str(exc)) from None
     known = ", ".join(repr(r) for r in rules.rule_names())
     if rule == "both":
-        raise _bad("rule", rule, f"expected one rule per call (one of {known}); call run once per rule, "
-                                 "e.g. for r in ('et', 'st')")
+        raise _bad("rule", rule, f"expected one rule per call (one of {known}); call run once "
+                                 "per rule, e.g. for r in ('et', 'st')")
     if not isinstance(rule, str) or rule not in rules.rule_names():
         raise _bad("rule", rule, f"expected one of {known}")
     return rule
@@ -88,7 +90,8 @@ def _log_path(out: Any, overwrite: bool, default: Path) -> Path:
     from .outpaths import output_dir, output_file
 
     if not isinstance(out, (str, os.PathLike)):
-        raise _bad("out", out, "expected a directory or a path ending in .mcap (str or pathlib.Path)")
+        raise _bad("out", out,
+                   "expected a directory or a path ending in .mcap (str or pathlib.Path)")
     p = Path(out)
     try:
         if p.suffix == ".mcap":
@@ -206,10 +209,11 @@ def run(scenario: str | os.PathLike | Scenario = "paper", rule: str = "st", *,
         raise _bad("network", network, "expected a dict like a scenario's [network] table "
                                        "(docs/network.md), e.g. {'delay': 1e-3}, or None")
     if design is not None and not isinstance(design, Design):
-        raise _bad("design", design, "expected a Design (orchestrator.design.design(scenario)) or None")
+        raise _bad("design", design,
+                   "expected a Design (orchestrator.design.design(scenario)) or None")
     if run_id is not None and not (isinstance(run_id, str) and _RUN_ID.match(run_id)):
-        raise _bad("run_id", run_id, "expected a string of letters, digits, '.', '_', '-' (it is in the "
-                                     "Zenoh keys; default: 8 random hex digits)")
+        raise _bad("run_id", run_id, "expected a string of letters, digits, '.', '_', '-' (it is "
+                                     "in the Zenoh keys; default: 8 random hex digits)")
     rule = _rule(rule)
     sc = _scenario(scenario, {"seed": seed, "horizon": horizon, "rule": rule, **overrides})
     if network is not None:
