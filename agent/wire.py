@@ -415,6 +415,36 @@ def encoded_size(msg: Message) -> int:
     return n
 
 
+def query_size(run: str, t_ns: int, sender: int, target: int, phase: int = PHASE_SAMPLE) -> int:
+    """The size of the `StateQuery` ``sender`` sends ``target`` at ``t_ns``, known before it is
+    made (the network model decides its fate when it is sent)."""
+    return _size_of((StateQuery.TAG, run, t_ns.bit_length(), sender, target, phase),
+                    lambda: StateQuery(run, t_ns, sender, target, phase))
+
+
+def reply_size(run: str, t_ns: int, sender: int, n: int, q: int) -> int:
+    """The size of a `StateReply` of ``sender`` at ``t_ns`` (x_hat and p of length ``n``, eps of
+    length ``q``): a reply's vectors have fixed lengths, so it is known before the reply is made."""
+    return _size_of((StateReply.TAG, run, t_ns.bit_length(), sender, n, q, n),
+                    lambda: StateReply(run, t_ns, sender, [0.0] * n, [0.0] * q, [0.0] * n))
+
+
+def estimate_size(run: str, t_ns: int, sender: int, n: int) -> int:
+    """The size of the `Estimate` (x_hat of length ``n``) ``sender`` publishes at ``t_ns``."""
+    return _size_of((Estimate.TAG, run, t_ns.bit_length(), sender, n),
+                    lambda: Estimate(run, t_ns, sender, [0.0] * n))
+
+
+def _size_of(key: tuple, make: Callable[[], Message]) -> int:
+    """The size under ``key`` (`encoded_size`'s), encoding ``make()`` the first time only."""
+    n = _SIZES.get(key)
+    if n is None:
+        if len(_SIZES) >= 65536:
+            _SIZES.clear()
+        n = _SIZES[key] = len(make().encode())
+    return n
+
+
 def check_finite(msg: Message) -> None:
     """Raise the `WireError` that `decode` would raise for ``msg``'s bytes when one of its floats
     is not finite. For messages built in this process from floats (its other fields are right by

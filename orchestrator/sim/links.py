@@ -8,6 +8,7 @@ records in one place, `match_sent`.
 
 from __future__ import annotations
 
+import heapq
 from typing import Iterable
 
 from agent.records import MessageRecord
@@ -68,3 +69,34 @@ def match_sent(agent: int, reported: Iterable[MessageRecord], sent: Iterable[Mes
                        f"{m.sender} to {m.receiver} at {m.t_ns} ns in {what} (and "
                        f"{len(expected) - 1} more)", agent=agent)
     return out
+
+
+class Mailbox:
+    """What each receiver holds of each sender's publications: the newest one that has arrived.
+
+    A publication is posted when it is sent (its arrival is then known); `newest` gives, for a
+    receiver, a sender and an instant, the send instant of the newest publication arrived by
+    then (-1: none yet). Publications still under way wait in arrival order, per link; an older
+    one arriving after a newer one is ignored."""
+
+    def __init__(self, pairs: Iterable[tuple[int, int]]) -> None:
+        self._under_way: dict[tuple[int, int], list[tuple[int, int]]] = {p: [] for p in pairs}
+        self._newest: dict[tuple[int, int], int] = dict.fromkeys(self._under_way, -1)
+
+    def post(self, m: MessageRecord) -> None:
+        """``m`` (sent by ``m.sender`` to ``m.receiver``) is on its link."""
+        if (a := arrival_of(m)) >= 0:
+            heapq.heappush(self._under_way[m.receiver, m.sender], (a, m.t_ns))
+
+    def newest(self, receiver: int, sender: int, t_ns: int) -> int:
+        """The send instant of the newest publication of ``sender`` at ``receiver`` by ``t_ns``
+        (asked in increasing ``t_ns``)."""
+        key = (receiver, sender)
+        heap = self._under_way[key]
+        newest = self._newest[key]
+        while heap and heap[0][0] <= t_ns:
+            _, s = heapq.heappop(heap)
+            if s > newest:
+                newest = s
+        self._newest[key] = newest
+        return newest

@@ -11,7 +11,6 @@ the links' records, which are the ones recorded.
 
 from __future__ import annotations
 
-import heapq
 import math
 
 from agent import wire
@@ -20,7 +19,7 @@ from agent.units import NS
 
 from ..environment import Environment
 from ..events import Checks, Event, Phase
-from ..links import arrival_of, match_sent
+from ..links import Mailbox, match_sent
 from ..release import Footprint
 
 
@@ -34,10 +33,7 @@ class Monitored:
         self.per = max(1, int(math.floor(window_s * NS / period_ns)))
         self.n = n
         self.everyone = Footprint(frozenset(adj))
-        # under a network: per link (receiver, sender), publications under way (arrival, sent)
-        self.under_way: dict[tuple[int, int], list[tuple[int, int]]] = {
-            (i, j): [] for i in adj for j in adj[i]}
-        self.newest: dict[tuple[int, int], int] = dict.fromkeys(self.under_way, -1)
+        self.mailbox = Mailbox((i, j) for i in adj for j in adj[i])   # under a network
 
     def start(self, env: Environment) -> None:
         env.schedule(0, Checks(0, self._end(env, 0)))
@@ -76,23 +72,14 @@ class Monitored:
         first = -(-t0 // period) * period
         use: dict[int, list[int]] = {i: [] for i in agents}
         sent: dict[int, list[MessageRecord]] = {i: [] for i in agents}
-        zeros = [0.0] * self.n
         for t in range(first, min(t1, env.horizon_ns), period):
             for j in agents:
-                nbytes = wire.encoded_size(wire.Estimate(env.run_id, t, j, zeros))
+                nbytes = wire.estimate_size(env.run_id, t, j, self.n)
                 for i in adj[j]:
                     m = env.links.send(t, j, i, KIND_PUBLICATION, nbytes)
                     sent[j].append(m)
-                    if (a := arrival_of(m)) >= 0:
-                        heapq.heappush(self.under_way[i, j], (a, t))
+                    self.mailbox.post(m)
             for i in agents:
-                row = use[i]
-                for j in adj[i]:
-                    heap = self.under_way[i, j]
-                    while heap and heap[0][0] <= t:
-                        _, s = heapq.heappop(heap)
-                        if s > self.newest[i, j]:
-                            self.newest[i, j] = s
-                    row.append(self.newest[i, j])
+                use[i].extend(self.mailbox.newest(i, j, t) for j in adj[i])
         cmds = {i: wire.NetWindow(env.run_id, t0, t1, use[i]).encode() for i in agents}
         return cmds, sent

@@ -108,7 +108,7 @@ class SelfTriggeredNetwork:
         r = self.rounds[i]
         recs = []
         for j in sorted(targets):
-            nbytes = wire.encoded_size(wire.StateQuery(env.run_id, t, i, j, wire.PHASE_SAMPLE))
+            nbytes = wire.query_size(env.run_id, t, i, j)
             m = env.links.send(t, i, j, KIND_QUERY, nbytes, resent)
             recs.append(m)
             if (a := arrival_of(m)) >= 0:
@@ -120,7 +120,6 @@ class SelfTriggeredNetwork:
         fetch: dict[int, list[Delivery]] = {}
         for ev in events:
             fetch.setdefault(ev.agent, []).append(ev)   # type: ignore[arg-type]
-        zn, zq = [0.0] * self.n, [0.0] * self.q   # only the vectors' lengths count for the size
         cmds, sent = {}, {}
         fp = None
         for i in sorted(fetch):
@@ -131,7 +130,7 @@ class SelfTriggeredNetwork:
             cmds[i] = wire.Fetch(env.run_id, t, targets, stamps).encode()
             msgs = []
             for j in (j for once in fetch_rounds(targets, stamps) for j in once):   # as i makes them
-                nbytes = wire.encoded_size(wire.StateReply(env.run_id, t, j, zn, zq, zn))
+                nbytes = wire.reply_size(env.run_id, t, j, self.n, self.q)
                 m = env.links.send(t, j, i, KIND_REPLY, nbytes)
                 msgs.append(m)
                 if (a := arrival_of(m)) >= 0:
