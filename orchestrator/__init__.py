@@ -15,24 +15,6 @@ import agent as _agent  # noqa: F401
 __all__ = ["run", "load_run", "RunLog", "RunResult"]
 
 
-def _log_reader():
-    """The module that defines `load_run` and `RunLog`: ``orchestrator.runlog``, or where the
-    log tools live as a package, ``orchestrator.log`` (or its ``runlog`` module)."""
-    import importlib
-
-    for name in (f"{__name__}.runlog", f"{__name__}.log", f"{__name__}.log.runlog"):
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:  # not there: try the next; a missing import in it
-            if exc.name is None or not (name == exc.name or name.startswith(exc.name + ".")):
-                raise  # is a real error
-            continue
-        if hasattr(module, "load_run"):
-            return module
-    raise ImportError(f"{__name__}: no module defines load_run (looked in {__name__}.runlog, "
-                      f"{__name__}.log and {__name__}.log.runlog)")
-
-
 def __getattr__(name: str):
     # Imported on first use, so that importing the package (``python -m orchestrator --help``,
     # the agent processes) loads neither numpy nor scipy nor the MCAP reader.
@@ -41,7 +23,9 @@ def __getattr__(name: str):
 
         return run
     if name in ("load_run", "RunLog"):
-        return getattr(_log_reader(), name)
+        from . import log
+
+        return getattr(log, name)
     if name == "RunResult":
         from .result import RunResult
 

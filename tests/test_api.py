@@ -93,6 +93,7 @@ def test_run_is_the_command_line_log(tmp_path: Path) -> None:
     cli_log = tmp_path / "cli" / "paper_et_seed0.mcap"
     assert log_digests.content_digest(res.path) == log_digests.content_digest(cli_log)
     run = res.load()
+    assert isinstance(run, orchestrator.RunLog)
     assert run.tallies["totals"] == res.tallies["totals"]
     assert run.rule == "et" and run.run_id == RUN_ID and run.completed is True
     # 8 agents publish to each neighbour at every 1e-4 s check of 0.01 s: 100 checks
@@ -183,7 +184,8 @@ def test_the_package_exports_the_function_and_imports_nothing_heavy() -> None:
     code = ("import sys, orchestrator, orchestrator.commands.run\n"
             "assert callable(orchestrator.run) and orchestrator.run.__module__ == 'orchestrator.api'\n"
             "assert 'numpy' not in sys.modules and 'scipy' not in sys.modules, 'eager import'\n"
-            "assert orchestrator.load_run.__name__ == 'load_run'\n"
+            "assert orchestrator.load_run.__module__ == 'orchestrator.log.runlog'\n"
+            "assert orchestrator.RunLog is __import__('orchestrator.log').log.RunLog\n"
             "assert set(orchestrator.__all__) <= set(dir(orchestrator))\n")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
     out = subprocess.run([sys.executable, "-X", "importtime", "-m", "orchestrator", "--help"],
