@@ -57,3 +57,12 @@ def test_formation_spread_second_run_dashed(st_run):
               zip(ax.get_legend().get_texts(), ax.get_legend().legend_handles)
               if t.get_text().endswith(": D(t)")}
     assert legend == {"first: D(t)": "-", "second: D(t)": "--"}
+
+
+def test_load_takes_the_runlog_a_run_result_gives(st_run):
+    """A `RunLog` read by orchestrator.log (as `RunResult.load()` returns) is used as it is."""
+    from orchestrator.log import load_run
+
+    rd = plot.load(load_run(st_run.path))
+    assert rd.n == st_run.n and rd.label == st_run.label
+    assert np.array_equal(rd.D, st_run.D) and np.array_equal(rd.t, st_run.t)

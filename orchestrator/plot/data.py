@@ -9,8 +9,7 @@ import numpy as np
 
 from agent.records import NS
 
-from ..logread import Log
-from ..runlog import RunLog, load_run
+from ..log import Log, RunLog, load_run
 
 #: Dots per inch of every run figure.
 DPI = 100

@@ -21,7 +21,7 @@ def violations_13(path: str | Path, mu_e: float, n_agents: int) -> tuple[int, in
     """(violations, samples): grid samples of ``/agent_<i>/state`` with e_norm > mu_e * p_norm."""
     from agent.records import agent_topics
 
-    from ..logread import iter_records
+    from ..log import iter_records
 
     bad = total = 0
     for _topic, _t, rec in iter_records(path, topics=agent_topics(n_agents, ("state",))):
