@@ -488,11 +488,25 @@ class _StopAt:
     def start(self, configs) -> None:
         self._swarm.start(configs)
 
-    def command(self, commands, what):
+    def _count(self) -> None:
         self._k -= 1
         if self._k == 0:
             raise self._exc
+
+    def command(self, commands, what):
+        self._count()
         return self._swarm.command(commands, what)
+
+    def submit(self, commands, what) -> None:
+        """A command handed over without waiting for its reports (counted as one)."""
+        self._count()
+        self._swarm.submit(commands, what)
+
+    def collect(self, agents=None):
+        return self._swarm.collect(agents)
+
+    def __getattr__(self, name: str):
+        return getattr(self._swarm, name)
 
     def close(self) -> None:
         self._swarm.close()
