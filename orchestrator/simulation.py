@@ -30,7 +30,7 @@ from .sim import RELEASES, Books, Environment, IdealLinks, NetworkLinks, protoco
 from .errors import RunDiverged, RunError
 from .metrics import formation_spread
 from .progress import Progress
-from .recorder import Recorder
+from .log import Recorder
 from .result import RunResult
 from .swarm import InProcessSwarm, Swarm, ZenohSwarm
 from .tallies import Tally
@@ -74,7 +74,9 @@ class RunOptions:
     every agent is up (tests use it to disturb a run); ``live``: serve the run's channels over
     the Foxglove WebSocket protocol on this port of 127.0.0.1 while it runs (0: a free port);
     ``sequential``: grant a scheduled rule's instants one at a time, in time order, instead of
-    in conservative parallel (`orchestrator.sim.release`); the log is the same either way.
+    in conservative parallel (`orchestrator.sim.release`); the log is the same either way;
+    ``through_network``: run the rule's network protocol even when the scenario's network is
+    ideal (every delay and loss zero): the comparison of a rule's two protocols.
     """
 
     path: str | Path | None = None
@@ -83,6 +85,7 @@ class RunOptions:
     on_start: Callable[[Swarm], None] | None = None
     live: int | None = None
     sequential: bool = False
+    through_network: bool = False
 
 
 @dataclass(frozen=True)
@@ -154,6 +157,11 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
     net = scenario.network
     adj = {i: tuple(j for j, _ in nbrs[i]) for i in nbrs}
     ideal = net is None or net.is_ideal([(i, j) for i in adj for j in adj[i]])
+    if options.through_network:
+        if net is None:
+            raise RunError("through_network needs the scenario's [network] table (a zero one: "
+                           "delay = 0); the scenario has none")
+        ideal = False
     links = IdealLinks() if ideal else NetworkLinks(net)
     release = RELEASES["sequential" if options.sequential else "parallel"]()
     env = Environment(swarm, books, nbrs, horizon_ns, release, links,

@@ -319,3 +319,66 @@ def test_count_and_compare_report_the_network(triangle, tmp_path, capsys) -> Non
     assert main(["compare", "--json", str(a.path), str(b.path)]) == 0
     cmp = json.loads(capsys.readouterr().out)
     assert cmp["totals"]["lost"] == [None, c["totals"]["lost"]]
+
+
+@pytest.mark.parametrize("rule", ["et", "st"])
+def test_an_ideal_network_through_the_network_protocol_differs_exactly_in_its_annotations(
+        paper, tmp_path, rule: str) -> None:
+    """A zero network sent through the network protocol (not recognised as ideal): every record
+    is the ideal protocol's but for what the network protocol adds (a message's fate and
+    arrival, an event's instant of asking and ages of information, all zero here) and, for st,
+    the second query round of the same-instant rule at t = 0, which the network protocol does
+    not make (its answers report the state held before any application at that instant), with
+    the T1 (56) and phi1 it gives at t = 0; every event is at the same instant with the same
+    values otherwise."""
+    import dataclasses
+    from collections import Counter
+
+    from agent.records import MessageRecord
+    from orchestrator.log import Log
+    from orchestrator.simulation import RunOptions, make_swarm, run as run_
+
+    sc, ds = paper
+    sc = sc.with_overrides(horizon=0.02)
+    ideal = run_(sc, ds, rule, make_swarm("inprocess", sc.n_agents), RunOptions(path=tmp_path / "a.mcap", progress=False))
+    net = run_(sc.with_network({"delay": 0.0}), ds, rule, make_swarm("inprocess", sc.n_agents),
+               RunOptions(path=tmp_path / "b.mcap", progress=False, through_network=True))
+    a, b = list(Log(ideal.path).typed_records()), list(Log(net.path).typed_records())
+    plain = []
+    for r in b:
+        if type(r) is MessageRecord:
+            assert (r.fate, r.arrival_ns, r.resent) == (FATE_DELIVERED, r.t_ns, False)
+            r = dataclasses.replace(r, fate="", arrival_ns=-1)
+        elif type(r) is EventRecord:
+            assert r.t_sample_ns == r.t_ns and all(age == 0 for _, age in r.ages_ns)
+            assert [j for j, _ in r.ages_ns] == [j for j, _ in sc.graph.neighbours(r.agent)]
+            r = dataclasses.replace(r, t_sample_ns=-1, ages_ns=())
+        plain.append(r)
+    if rule == "st":   # the second round at t = 0: a query and a reply on every link, each way
+        def at0(records):
+            return Counter(repr(r) for r in records if type(r) is MessageRecord and r.t_ns == 0)
+        once, twice = at0(plain), at0(a)
+        assert sum(once.values()) == 2 * 2 * 9          # 9 edges of the paper's graph, each way
+        assert sum(twice.values()) == 2 * sum(once.values())
+        assert all(twice[k] >= c for k, c in once.items())   # the first round is the same
+        a = [r for r in a if not (type(r) is MessageRecord and r.t_ns == 0)]
+        plain = [r for r in plain if not (type(r) is MessageRecord and r.t_ns == 0)]
+        assert ideal.total_messages - net.total_messages == 36
+
+        # and at t = 0, phi1 and T1 (56), which read the p_j of the neighbours: sampled at t = 0
+        # already (ideal), or as held before (network); T2 (59) decides the next instant there
+        def at0_details(records):
+            out = []
+            for r in records:
+                if type(r) is EventRecord and r.t_ns == 0:
+                    assert r.details["T2"] < r.details["T1"]
+                    r = dataclasses.replace(r, details={"T2": r.details["T2"]})
+                out.append(r)
+            return out
+        changed = [(x.details["T1"], y.details["T1"]) for x, y in zip(
+            sorted((r for r in a if type(r) is EventRecord and r.t_ns == 0), key=lambda r: r.agent),
+            sorted((r for r in plain if type(r) is EventRecord and r.t_ns == 0), key=lambda r: r.agent))]
+        assert len(changed) == 8 and all(x != y for x, y in changed)
+        a, plain = at0_details(a), at0_details(plain)
+    assert sorted(map(repr, plain)) == sorted(map(repr, a))
+    assert ideal.total_triggers == net.total_triggers

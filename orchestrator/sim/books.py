@@ -26,7 +26,7 @@ from agent.units import NS
 
 from ..errors import RunDiverged
 from ..metrics import formation_spread
-from ..recorder import Recorder
+from ..log import Recorder
 from ..tallies import Tally
 
 Nbrs = dict[int, tuple[tuple[int, float], ...]]
