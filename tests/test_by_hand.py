@@ -12,7 +12,7 @@ import pytest
 from agent.records import agent_topics
 from orchestrator import log as logread, simulation
 from orchestrator.simulation import RunOptions, ZenohOptions
-from orchestrator.swarm import free_port
+from orchestrator.launcher import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 

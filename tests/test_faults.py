@@ -15,9 +15,10 @@ from pathlib import Path
 import pytest
 
 from agent.records import agent_topics
-from orchestrator import log as logread, simulation, swarm
+from orchestrator import log as logread, simulation
 from orchestrator.errors import RunError
 from orchestrator.simulation import RunOptions, ZenohOptions
+from orchestrator.swarm import zenoh as zenoh_swarm
 
 from procs import alive, children
 
@@ -197,7 +198,7 @@ def test_agents_exit_on_their_own_when_the_orchestrator_is_killed(tmp_path) -> N
 def test_connect_to_nothing_fails_at_once(tmp_path) -> None:
     """No router at the endpoint: exit 1 with one line at once (0.9 s when idle, Python's start
     included), not after the 60 s start-up timeout."""
-    port = swarm.free_port()   # nothing listens there
+    port = zenoh_swarm.free_port()   # nothing listens there
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "orchestrator", "run", "--rule", "st", "--horizon", "0.01",
                         "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path), "--no-progress",
@@ -221,13 +222,13 @@ def test_a_busy_port_is_avoided(paper, reference, tmp_path, monkeypatch) -> None
     busy.listen()
     busy_port = busy.getsockname()[1]
     handed: list[int] = []
-    real = swarm.free_port
+    real = zenoh_swarm.free_port
 
     def free_port() -> int:
         handed.append(busy_port if not handed else real())
         return handed[-1]
 
-    monkeypatch.setattr(swarm, "free_port", free_port)
+    monkeypatch.setattr(zenoh_swarm, "free_port", free_port)
     seen: dict[str, str] = {}
     try:
         res = run(sc.with_overrides(horizon=SHORT["et"]), dz, "et", "zenoh", tmp_path / "p.mcap",

@@ -101,17 +101,17 @@ def test_in_process_a_non_finite_reply_fails_the_event_as_its_bytes_would(paper)
 
     sc, dz = paper
     swarm = InProcessSwarm()
-    swarm.start(build_configs(sc, dz, "st", swarm.run))
+    swarm.start(build_configs(sc, dz, "st", swarm.run_id))
     try:
         core2 = swarm.runtimes[2].core
         s0 = core2.seg.s0.copy()
         s0[0] = float("nan")
         core2.seg = core2.seg._replace(s0=s0)
-        reply = core2.answer(wire.StateQuery(swarm.run, 0, 1, 2, wire.PHASE_SAMPLE))
+        reply = core2.answer(wire.StateQuery(swarm.run_id, 0, 1, 2, wire.PHASE_SAMPLE))
         with pytest.raises(WireError) as from_bytes:
-            wire.decode(reply.encode(), wire.StateReply, run=swarm.run)
+            wire.decode(reply.encode(), wire.StateReply, run=swarm.run_id)
         with pytest.raises(RunError) as info:
-            swarm.command({1: wire.Grant(swarm.run, 0, []).encode()}, "Grant at t = 0 ns")
+            swarm.command({1: wire.Grant(swarm.run_id, 0, []).encode()}, "Grant at t = 0 ns")
         assert info.value.agent == 1 and str(from_bytes.value) in str(info.value)
     finally:
         swarm.close()

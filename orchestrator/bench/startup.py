@@ -26,7 +26,7 @@ def startup_once(ctx: Context, n: int, launcher: str) -> dict[str, Any]:
     sc, dz = ctx.ring(n)
     swarm = ZenohSwarm(n, launcher=launcher, timeout=30.0, start_timeout=120.0)
     try:
-        configs = build_configs(sc, dz, "st", swarm.run)
+        configs = build_configs(sc, dz, "st", swarm.run_id)
         t0 = time.perf_counter()
         swarm.start(configs)
         ready = time.perf_counter() - t0
