@@ -33,7 +33,10 @@ RULES = ("st", "et", "st-local", "predict")
 CELLS = ([("paper", r, 0, 0.04, net, "inprocess", False) for r in RULES for net in (False, True)]
          + [("path4", r, 0, 0.1, net, "inprocess", False) for r in RULES for net in (False, True)]
          + [("paper", "st", 1, 0.04, False, "inprocess", True),
-            ("paper", "st", 1, 0.04, True, "inprocess", True)])
+            ("paper", "st", 1, 0.04, True, "inprocess", True),
+            # predict's pushes can reach every agent within one instant: parallel release must
+            # not run any agent ahead (made from the tree before the kernel)
+            ("paper", "predict", 3, 0.2, False, "inprocess", False)])
 ZENOH_CELLS = [("paper", "st", 0, 0.02, True, "zenoh", False),
                ("paper", "predict", 0, 0.02, False, "zenoh", False)]
 

@@ -357,3 +357,22 @@ def test_predictive_pushes_then_control_then_plans(release: str) -> None:
                       "PushStep2": {1: (2,), 3: (2,)}, "ControlStep2": {1: (), 3: ()},
                       "PlanStep1": {1: (), 2: (), 3: ()}}
     assert {d for k, t, ds in got if t == 50 for d in ds} == {1, 2, 3}
+
+
+def test_under_parallel_release_work_may_make_events_only_within_its_footprint() -> None:
+    class Leaky:
+        def start(self, env):
+            env.schedule(0, Sample(1))
+
+        def footprint(self, ev):
+            return Footprint(frozenset((ev.agent,)), frozenset(PATH3[ev.agent]))
+
+        def handle(self, env, t, phase, events):
+            env.schedule(t + 5, Sample(3))   # agent 1's work making an event of agent 3
+
+    env = env_of(ScriptedSwarm(lambda i, m: report(i)), PATH3, 100, "parallel")
+    with pytest.raises(RunError, match=r"Sample\(agent=3\) \(writes \[3\], reads \[2\]\) was made by "
+                                       r"work that writes \[1\] and reads \[2\]"):
+        env.run(Leaky())
+    env = env_of(ScriptedSwarm(lambda i, m: report(i)), PATH3, 100, "sequential")
+    env.run(Leaky())      # one group at a time: nothing runs beside it, nothing to check

@@ -89,6 +89,8 @@ class Environment:
         self._released = 0
         self._micro: dict[int, int] = {}
         self._on_time = on_time
+        self._footprint: Callable[[Event], Footprint] | None = None
+        self._within: Footprint | None = None   # the footprint of the work being done
 
     # ---------------------------------------------------------------- what handlers call
     def schedule(self, t_ns: int, event: Event) -> None:
@@ -102,7 +104,20 @@ class Environment:
             if k > MAX_MICROSTEPS:
                 raise RunError(f"the work at t = {t_ns} ns did not settle in {MAX_MICROSTEPS} "
                                f"micro-steps (the last: {event!r})")
+        if self._within is not None:
+            self._check_within(event)
         heapq.heappush(self._queue, (t_ns, event.PHASE, next(self._seq), event))
+
+    def _check_within(self, event: Event) -> None:
+        """Under parallel release, work may only make events within its own footprint: what
+        runs beside it was chosen for not conflicting with that footprint, so an event beyond
+        it could reach an agent that has already run past its instant."""
+        fp, within = self._footprint(event), self._within   # type: ignore[misc]
+        if not (fp.writes <= within.writes and fp.reads <= within.reads | within.writes):
+            raise RunError(f"{event!r} (writes {sorted(fp.writes)}, reads {sorted(fp.reads)}) was "
+                           f"made by work that writes {sorted(within.writes)} and reads "
+                           f"{sorted(within.reads)}: a protocol's footprints must cover what its "
+                           f"handlers make")
 
     def later_instant(self, agent: int, t_ns: int, next_ns: int) -> int:
         """``next_ns``, the next instant agent ``agent`` asked for at ``t_ns``, checked to be later."""
@@ -152,6 +167,8 @@ class Environment:
         """Run ``protocol`` from t = 0 until nothing is due before the horizon."""
         protocol.start(self)
         n = len(self.agents)
+        check = not self.release.waits
+        self._footprint = protocol.footprint
         while True:
             W: set[int] = set()
             R: set[int] = set()
@@ -163,7 +180,14 @@ class Environment:
                 self.handoffs += 1
                 for g in groups:
                     self.now, self.phase = g[0][0], Phase(g[0][1])
-                    protocol.handle(self, self.now, self.phase, [it[3] for it in g])
+                    events = [it[3] for it in g]
+                    if check:
+                        fp = protocol.footprint(events[0])
+                        for ev in events[1:]:
+                            fp = fp | protocol.footprint(ev)
+                        self._within = fp
+                    protocol.handle(self, self.now, self.phase, events)
+                    self._within = None
                     self._settle()
             elif self._jobs:
                 self._collect()
@@ -194,7 +218,9 @@ class Environment:
         for jid in sorted(done):
             job = self._jobs.pop(jid)
             self.now, self.phase = job.t, Phase(job.phase)
+            self._within = job.footprint
             job.then(dict(sorted(job.reports.items())))
+            self._within = None
             self._settle()
 
     def _settle(self) -> None:

@@ -8,7 +8,12 @@ writes an agent the other reads or writes. The one readiness rule, used by every
     still pending or in flight conflicts with it,
 
 and events of one instant and phase that conflict with each other are handled together (the
-same-instant rule: neighbours due at one instant sample together, then plan together).
+same-instant rule: neighbours due at one instant sample together, then plan together). The rule
+holds a protocol to one duty: the work of an event (its handler, and the continuation of its
+commands) may make only events within its footprint, so that nothing it makes can reach an agent
+that other work has already taken past that instant (the environment checks it). A protocol
+whose work can reach every agent at the same instant (a predictive rule's pushes, with no
+lookahead) declares footprints that take every agent, and runs one group at a time.
 
 `Sequential` hands over one instant and phase at a time and waits for every command it causes
 (one instant at a time). `ConservativeParallel` hands over every group that the rule allows,

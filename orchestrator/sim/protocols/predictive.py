@@ -33,16 +33,18 @@ class Predictive:
         self.fired: dict[int, int] = {}         # agent -> the instant of its last control event
         self.to_control: set[int] = set()       # agents with a Control event pending
         self.to_plan: dict[int, int] = {}       # agent -> the instant it plans at next
-        # a push reaches the neighbours: its footprint is theirs too
-        self.fp = {i: Footprint(frozenset((i, *adj[i]))) for i in adj}
-        self.own = {i: Footprint(frozenset((i,))) for i in adj}
+        # A push reaches the neighbours at once (ideal links) and may set off their control
+        # events and pushes at that same instant, and theirs: within one instant the work of
+        # one agent can reach every agent. With no lookahead, every event writes every agent,
+        # so the release runs this protocol one group at a time, whatever its policy.
+        self.everyone = Footprint(frozenset(adj))
 
     def start(self, env: Environment) -> None:
         for i in env.agents:
             env.schedule(0, Due(i))
 
     def footprint(self, event: Event) -> Footprint:
-        return self.own[event.agent] if type(event) is Planning else self.fp[event.agent]
+        return self.everyone
 
     def handle(self, env: Environment, t: int, phase: Phase, events: list[Event]) -> None:
         if phase == Phase.PUSH:
@@ -74,7 +76,7 @@ class Predictive:
             got = sorted(step[i])
             cmds[i] = wire.PushStep(env.run_id, t, [j for j, _ in got], [s for _, s in got]).encode()
         env.command(cmds, f"PushStep at t = {t} ns", lambda reps: self._pushed(env, t, reps),
-                    self._union(cmds))
+                    self.everyone)
 
     def _control_step(self, env: Environment, t: int, agents: list[int]) -> None:
         self.to_control.difference_update(agents)
@@ -89,7 +91,7 @@ class Predictive:
             self._pushed(env, t, reports)
 
         env.command({i: wire.ControlStep(env.run_id, t).encode() for i in todo},
-                    f"ControlStep at t = {t} ns", controlled, self._union(todo))
+                    f"ControlStep at t = {t} ns", controlled, self.everyone)
 
     def _plan_step(self, env: Environment, t: int, agents: list[int]) -> None:
         def planned(reports: dict[int, wire.Report]) -> None:
@@ -103,11 +105,8 @@ class Predictive:
                     env.schedule(n, Due(i))
                 env.record_report(i, rep)
 
-        fp = self.own[agents[0]]
-        for i in agents[1:]:
-            fp = fp | self.own[i]
         env.command({i: wire.PlanStep(env.run_id, t).encode() for i in agents},
-                    f"PlanStep at t = {t} ns", planned, fp)
+                    f"PlanStep at t = {t} ns", planned, self.everyone)
 
     def _pushed(self, env: Environment, t: int, reports: dict[int, wire.Report]) -> None:
         """Put the pushes of ``reports`` on their links; those arriving now are taken in a
@@ -130,10 +129,3 @@ class Predictive:
                     env.schedule(a, PushArrival(m.receiver, i, s))
             self.seq[i] += 1
             env.record_report(i, rep, msgs)
-
-    def _union(self, agents) -> Footprint:
-        it = iter(sorted(agents))
-        fp = self.fp[next(it)]
-        for i in it:
-            fp = fp | self.fp[i]
-        return fp

@@ -53,7 +53,6 @@ class SelfTriggeredNetwork:
     _rid: int = 0
 
     def __post_init__(self) -> None:
-        self.own = {i: Footprint(frozenset((i,))) for i in self.adj}
         self.wide = {i: Footprint(frozenset((i,)), frozenset(self.adj[i])) for i in self.adj}
         self.held = {i: {} for i in self.adj}
 
@@ -62,10 +61,8 @@ class SelfTriggeredNetwork:
             env.schedule(0, Sample(i))
 
     def footprint(self, event: Event) -> Footprint:
-        if type(event) is Delivery:
-            return Footprint(frozenset((event.agent,)), frozenset((event.target,)))
-        if type(event) is Arrival:
-            return self.own[event.agent]
+        # every event of agent i writes i and reads its neighbours: a delivery reads its target,
+        # an arrival leads to an application, which leads to queries on every link of i
         return self.wide[event.agent]
 
     def handle(self, env: Environment, t: int, phase: Phase, events: list[Event]) -> None:
@@ -137,8 +134,7 @@ class SelfTriggeredNetwork:
                     env.schedule(a, Arrival(i, j, t, rids[j]))
             sent[i] = msgs
             env.record(i, messages=msgs)
-            g = Footprint(frozenset((i,)), frozenset(targets))
-            fp = g if fp is None else fp | g
+            fp = self.wide[i] if fp is None else fp | self.wide[i]
 
         def fetched(reports: dict[int, wire.Report]) -> None:
             for i, rep in reports.items():
