@@ -103,7 +103,7 @@ def make_swarm(transport: str, n_agents: int, run_id: str | None = None,
                zenoh: ZenohOptions = ZenohOptions()) -> Swarm:
     """A swarm for ``transport`` ("zenoh": agent processes; "inprocess": direct calls)."""
     if transport == "zenoh":
-        return ZenohSwarm(n_agents, run=run_id, connect=zenoh.connect, listen=zenoh.listen,
+        return ZenohSwarm(n_agents, run_id=run_id, connect=zenoh.connect, listen=zenoh.listen,
                           timeout=zenoh.timeout, start_timeout=zenoh.start_timeout,
                           launcher=zenoh.launcher)
     if transport == "inprocess":
@@ -132,7 +132,7 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
     rule_cls = rules.get_rule(rule)
     path = Path(options.path) if options.path is not None else log_path(options.out_dir, scenario, rule)
     conditions = tuple(rule_cls.conditions)
-    configs = build_configs(scenario, design, rule, swarm.run)
+    configs = build_configs(scenario, design, rule, swarm.run_id)
     live = None
     if options.live is not None:
         from .live import LiveView  # foxglove-sdk, an optional extra
@@ -174,7 +174,7 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         if options.on_start is not None:
             options.on_start(swarm)
         env.run(protocol_for(rule_cls.mode, scenario, adj, links))
-        env.finish(wire.Finish(swarm.run, horizon_ns).encode())
+        env.finish(wire.Finish(swarm.run_id, horizon_ns).encode())
         books.drain()
     except RunDiverged as exc:  # a result, not a failure: the run stops there, its log finished
         diverged = exc
@@ -202,10 +202,10 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
             wall = time.perf_counter() - wall0
             div = None if diverged is None else {"t": diverged.t, "D": finite_or_none(diverged.D)}
             grants = {"order": release.name, "rounds": env.handoffs}
-            result = RunResult(rule=rule, transport=swarm.transport, path=path, run_id=swarm.run,
+            result = RunResult(rule=rule, transport=swarm.transport, path=path, run_id=swarm.run_id,
                                tallies=tally.result(rule, scenario.horizon), wall_time_s=wall,
                                horizon=scenario.horizon, diverged=div, grants=grants)
-            info = {"run_id": swarm.run, "transport": swarm.transport, "wall_time_s": wall,
+            info = {"run_id": swarm.run_id, "transport": swarm.transport, "wall_time_s": wall,
                     "grants": grants,
                     "completed": error is None and diverged is None,
                     "virtual_time_reached_s": env.now / NS}

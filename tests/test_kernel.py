@@ -36,7 +36,6 @@ class ScriptedSwarm:
     transport = "scripted"
 
     def __init__(self, answer: Callable[[int, wire.Message], wire.Report]) -> None:
-        self.run = RUN
         self.run_id = RUN
         self.answer = answer
         self.log: list[tuple[str, dict[int, wire.Message]]] = []

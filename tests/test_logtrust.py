@@ -483,7 +483,7 @@ class _StopAt:
 
     def __init__(self, swarm, k: int, exc: BaseException) -> None:
         self._swarm, self._k, self._exc = swarm, k, exc
-        self.run, self.transport = swarm.run, swarm.transport
+        self.run_id, self.transport = swarm.run_id, swarm.transport
 
     def start(self, configs) -> None:
         self._swarm.start(configs)

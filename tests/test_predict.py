@@ -36,7 +36,7 @@ def test_without_innovation_the_prediction_is_exact(exact) -> None:
     a control event of its sender."""
     sc, ds = exact
     swarm = make_swarm("inprocess", sc.n_agents)
-    swarm.start(build_configs(sc, ds, "predict", swarm.run))
+    swarm.start(build_configs(sc, ds, "predict", swarm.run_id))
     nbrs = {i: tuple(sc.graph.neighbours(i)) for i in range(1, sc.n_agents + 1)}
     worst = [0.0]
     checked = [0]

@@ -23,7 +23,7 @@ from agent import wire
 from agent.records import EventRecord, MessageRecord, Sample
 
 from ..errors import RunError
-from ..swarm import Swarm, pipelined
+from ..swarm import Swarm
 from .books import Books
 from .events import Event, Phase
 from .links import Links
@@ -69,7 +69,7 @@ class Environment:
     def __init__(self, swarm: Swarm, books: Books, nbrs: Nbrs, horizon_ns: int, release: Release,
                  links: Links, on_time: Callable[[int], None] | None = None) -> None:
         self.swarm = swarm
-        self.run_id = swarm.run
+        self.run_id = swarm.run_id
         self.books = books
         self.nbrs = nbrs
         self.adj = {i: tuple(j for j, _ in nbrs[i]) for i in nbrs}
@@ -82,7 +82,6 @@ class Environment:
         self.handoffs = 0            # times the release handed events over
         self._queue: list[Item] = []
         self._seq = itertools.count()
-        self._pipe = pipelined(swarm)
         self._jobs: dict[int, _Job] = {}
         self._job_of: dict[int, int] = {}
         self._job_ids = itertools.count(1)
@@ -143,7 +142,7 @@ class Environment:
             raise RunError(f"{what}: agents {sorted(busy or set(commands) - footprint.writes)} "
                            f"are commanded outside the footprint of the work, or while busy")
         jid = next(self._job_ids)
-        self._pipe.submit(commands, what)
+        self.swarm.submit(commands, what)
         self._jobs[jid] = _Job(self.now, self.phase, set(commands), {}, then, footprint)
         for i in commands:
             self._job_of[i] = jid
@@ -208,7 +207,7 @@ class Environment:
 
     def _collect(self) -> None:
         done = []
-        for i, rep in self._pipe.collect().items():
+        for i, rep in self.swarm.collect().items():
             jid = self._job_of.pop(i)
             job = self._jobs[jid]
             job.reports[i] = rep

@@ -19,10 +19,4 @@ from .inprocess import InProcessSwarm
 from .protocol import Swarm, new_run_id
 from .zenoh import ZenohSwarm
 
-__all__ = ["Swarm", "InProcessSwarm", "ZenohSwarm", "new_run_id", "pipelined"]
-
-
-# kept until the event loops move to orchestrator.sim
-def pipelined(swarm: Swarm) -> Swarm:
-    """``swarm`` itself: every swarm takes commands without waiting (`Swarm.submit`)."""
-    return swarm
+__all__ = ["Swarm", "InProcessSwarm", "ZenohSwarm", "new_run_id"]

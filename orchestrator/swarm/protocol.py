@@ -57,12 +57,6 @@ class Swarm(Protocol):
         self.submit(commands, what)
         return gather(self, commands, what)
 
-    # kept until the event loops move to orchestrator.sim
-    @property
-    def run(self) -> str:
-        """The run id (the old name of `run_id`)."""
-        return self.run_id
-
 
 def gather(swarm: Swarm, agents: Iterable[int], what: str) -> dict[int, wire.Report]:
     """Collect from ``swarm`` until each of ``agents`` has answered ``what`` (its command

@@ -58,16 +58,13 @@ class ZenohSwarm(Swarm):
 
     def __init__(self, n_agents: int, *, run_id: str | None = None, connect: str | None = None,
                  timeout: float = 10.0, start_timeout: float = 60.0, launcher: str = "fork",
-                 listen: str | None = None, run: str | None = None) -> None:
-        # ``run``: the old name of ``run_id``, kept until the event loops move to orchestrator.sim
+                 listen: str | None = None) -> None:
         if launcher not in LAUNCHERS:
             raise RunError(f"launcher must be one of {', '.join(LAUNCHERS)}; got {launcher!r}")
         if listen is not None and connect is not None:
             raise RunError("give either listen (embedded router) or connect (your router), not both")
-        if run is not None and run_id is not None and run != run_id:
-            raise RunError(f"run = {run!r} and run_id = {run_id!r}: expected one run id")
         self.listen = listen
-        self.run_id = run_id or run or new_run_id()
+        self.run_id = run_id or new_run_id()
         self.launcher = launcher
         self._launcher: Launcher | None = None
         self.n = n_agents
