@@ -82,7 +82,8 @@ class StubBooks:
 
 
 def report(i: int, next_ns: int = -1, events=(), messages=()) -> wire.Report:
-    return wire.Report(RUN, i, None, -1, next_ns, list(events), list(messages), [])
+    return wire.Report(run=RUN, agent=i, error=None, culprit=-1, next_ns=next_ns,
+                       events=list(events), messages=list(messages), telemetry=[])
 
 
 def env_of(swarm, adj, horizon: int, release: str, links=None) -> Environment:

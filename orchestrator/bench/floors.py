@@ -54,8 +54,10 @@ def inprocess_floor(events: int, messages: int, out_dir: str | Path) -> dict[str
     recording = 1e6 * (time.perf_counter() - t0) / events
     path.unlink(missing_ok=True)
     run, vec = "0123abcd", [1.2345678901234, -2.345678901234, 3.45678901234]
-    report = wire.Report(run, 3, None, -1, 1244567, [[1234567, "58", 12.3, 1.2, 0.01, 1244567, details]],
-                         [[1234567, 3, 2, "query", 40], [1234567, 2, 3, "reply", 95]] * deg, [])
+    report = wire.Report(run=run, agent=3, error=None, culprit=-1, next_ns=1244567,
+                         events=[[1234567, "58", 12.3, 1.2, 0.01, 1244567, details]],
+                         messages=[[1234567, 3, 2, "query", 40], [1234567, 2, 3, "reply", 95]] * deg,
+                         telemetry=[])
     n = min(events, 2000)
     t0 = time.perf_counter()
     for k in range(n):

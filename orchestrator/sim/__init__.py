@@ -6,7 +6,8 @@
 - `release`: `Sequential` or `ConservativeParallel`, one readiness rule over footprints;
 - `links`: `IdealLinks` or `NetworkLinks`; a message's fate is decided where it is sent;
 - `protocols`: a rule mode's handlers, one module each;
-- `books`: typed records in, the log and its tallies out.
+- `books`: typed records in, the log and its tallies out;
+- `rounds`: the parallelism of a run's events, replayed through the environment.
 """
 
 from .books import DIVERGENCE_FACTOR, Books
@@ -14,7 +15,8 @@ from .environment import ClockError, Environment
 from .events import Phase
 from .links import IdealLinks, NetworkLinks
 from .protocols import PROTOCOLS, protocol_for
-from .release import RELEASES, ConservativeParallel, Footprint, Sequential, conservative_rounds
+from .release import RELEASES, ConservativeParallel, Footprint, Sequential
+from .rounds import conservative_rounds
 
 __all__ = ["Books", "ClockError", "ConservativeParallel", "DIVERGENCE_FACTOR", "Environment",
            "Footprint", "IdealLinks", "NetworkLinks", "PROTOCOLS", "Phase", "RELEASES", "Sequential",

@@ -150,36 +150,3 @@ def _components(fps: list[Footprint]) -> list[list[int]]:
 
 
 RELEASES: dict[str, type] = {"sequential": Sequential, "parallel": ConservativeParallel}
-
-
-def conservative_rounds(instants: dict[int, list[int]], adj: dict[int, tuple[int, ...]]) -> int:
-    """How many rounds with a barrier between them the events of a run need under the
-    readiness rule, each event of agent i writing i and reading its neighbours: the parallelism
-    the rule leaves, whatever the machine. From each agent's event instants in time order (its
-    samples, t = 0 included), as a log holds them."""
-    from .events import Sample
-
-    fps = {i: Footprint(frozenset((i,)), frozenset(adj[i])) for i in instants}
-    at = dict.fromkeys(instants, 0)
-    queue: list[Item] = []
-    seq = 0
-    for i in sorted(instants):
-        if instants[i]:
-            queue.append((instants[i][0], 0, seq, Sample(i)))
-            seq += 1
-    heapq.heapify(queue)
-    release = ConservativeParallel()
-    rounds = 0
-    n = len(instants)
-    while True:
-        groups = release.select(queue, 1 << 62, lambda ev: fps[ev.agent], set(), set(), n)
-        if not groups:
-            return rounds
-        rounds += 1
-        for g in groups:
-            for _, _, _, ev in g:
-                i = ev.agent
-                at[i] += 1
-                if at[i] < len(instants[i]):
-                    heapq.heappush(queue, (instants[i][at[i]], 0, seq, Sample(i)))
-                    seq += 1
