@@ -82,6 +82,7 @@ class Environment:
         self.handoffs = 0            # times the release handed events over
         self._queue: list[Item] = []
         self._seq = itertools.count()
+        self._scheduled = 0
         self._jobs: dict[int, _Job] = {}
         self._job_of: dict[int, int] = {}
         self._job_ids = itertools.count(1)
@@ -105,6 +106,7 @@ class Environment:
                                f"micro-steps (the last: {event!r})")
         if self._within is not None:
             self._check_within(event)
+        self._scheduled += 1
         heapq.heappush(self._queue, (t_ns, event.PHASE, next(self._seq), event))
 
     def _check_within(self, event: Event) -> None:
@@ -168,15 +170,20 @@ class Environment:
         n = len(self.agents)
         check = not self.release.waits
         self._footprint = protocol.footprint
+        fresh = True      # whether the queue or the work in flight changed since the last look
         while True:
-            W: set[int] = set()
-            R: set[int] = set()
-            for job in self._jobs.values():
-                W |= job.footprint.writes
-                R |= job.footprint.reads
-            groups = self.release.select(self._queue, self.horizon_ns, protocol.footprint, W, R, n)
+            groups = None
+            if fresh or not self._jobs:
+                W: set[int] = set()
+                R: set[int] = set()
+                for job in self._jobs.values():
+                    W |= job.footprint.writes
+                    R |= job.footprint.reads
+                seq0 = self._seq_now()
+                groups = self.release.select(self._queue, self.horizon_ns, protocol.footprint, W, R, n)
             if groups:
                 self.handoffs += 1
+                jobs0 = len(self._jobs)
                 for g in groups:
                     self.now, self.phase = g[0][0], Phase(g[0][1])
                     events = [it[3] for it in g]
@@ -188,8 +195,12 @@ class Environment:
                     protocol.handle(self, self.now, self.phase, events)
                     self._within = None
                     self._settle()
+                # what was handed over is in flight now, with the footprints that held back the
+                # rest: look again only if the handlers made events or some work is done already
+                fresh = self._seq_now() != seq0 or len(self._jobs) < jobs0 + len(groups)
             elif self._jobs:
                 self._collect()
+                fresh = True
             else:
                 break
             self._advance()
@@ -204,6 +215,10 @@ class Environment:
         self._settle()
         self._released = self.horizon_ns
         self.books.release(self.horizon_ns)
+
+    def _seq_now(self) -> int:
+        """How many events were ever scheduled (the next sequence number)."""
+        return self._scheduled
 
     def _collect(self) -> None:
         done = []
