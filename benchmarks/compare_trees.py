@@ -50,9 +50,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("a", type=Path, help="tree A (the reference)")
     ap.add_argument("b", type=Path, help="tree B")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--cells", help="rule/transport/horizon,... (default: "
+                    + ",".join(f"{r}/{t}/{h:g}" for r, t, h in CELLS) + ")")
     args = ap.parse_args(argv)
+    cells = CELLS if not args.cells else [
+        (r, t, float(h)) for r, t, h in (c.split("/") for c in args.cells.split(","))]
     print(f"{'cell':28} {'events':>7} {'A us/event':>11} {'B us/event':>11} {'B/A median':>11}  [min-max]")
-    for rule, transport, horizon in CELLS:
+    for rule, transport, horizon in cells:
         a, b, ratios = [], [], []
         events = None
         for k in range(args.repeat):

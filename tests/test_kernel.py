@@ -166,7 +166,7 @@ def st_select(pending: dict[int, int], adj, horizon: int = 100) -> list[list[int
     heapq.heapify(queue)
     fps = {i: Footprint(frozenset((i,)), frozenset(adj[i])) for i in adj}
     groups = ConservativeParallel().select(queue, horizon, lambda ev: fps[ev.agent], set(), set(), len(adj))
-    return [sorted(it[3].agent for it in g) for g in groups]
+    return [sorted(it[3].agent for it in g) for g, _ in groups]
 
 
 @pytest.mark.parametrize("pending, adj, expected", [
@@ -204,7 +204,7 @@ def test_a_command_in_flight_holds_back_its_agents_and_their_readers_only() -> N
     # agent 2's grant is in flight (writes 2, reads 1 and 3): 3 reads 2, 4 is read by 3 (held back
     # behind it), 6 neither
     got = ConservativeParallel().select(queue, 100, lambda ev: fps[ev.agent], {2}, {1, 3}, 8)
-    assert [[it[3].agent for it in g] for g in got] == [[6]]
+    assert [[it[3].agent for it in g] for g, _ in got] == [[6]]
 
 
 def test_conservative_rounds_of_a_log_by_hand() -> None:
@@ -227,23 +227,34 @@ def st_script(nexts: dict[int, list[int]]):
     return answer
 
 
+def per_agent(log) -> dict[int, list[tuple]]:
+    """Each agent's commands in the order it got them: (kind, t, what is particular to it)."""
+    out: dict[int, list[tuple]] = {}
+    for kind, msgs in log:
+        for i, m in msgs.items():
+            (_, _, detail), = brief([(kind, {i: m})])
+            out.setdefault(i, []).append((kind, m.t_ns, detail[i]))
+    return out
+
+
 @pytest.mark.parametrize("release", ["sequential", "parallel"])
 def test_self_triggered_ideal_commands(release: str) -> None:
     swarm = ScriptedSwarm(st_script({1: [5, 200], 2: [7, 200], 3: [6, 9, 200]}))
     env = env_of(swarm, PATH3, 100, release)
     env.run(SelfTriggeredIdeal(PATH3))
-    cmds = brief(swarm.log)
     # the same commands, each agent's in the same order, whatever the release
-    assert sorted(cmds, key=lambda c: (c[1], c[0])) == [
-        ("Grant", 0, {1: (2,), 2: (1, 3), 3: (2,)}),
-        ("Schedule", 0, {1: (2,), 2: (1, 3), 3: (2,)}),
-        ("Grant", 5, {1: ()}), ("Grant", 6, {3: ()}), ("Grant", 7, {2: ()}), ("Grant", 9, {3: ()}),
-    ]
+    assert per_agent(swarm.log) == {
+        1: [("Grant", 0, (2,)), ("Schedule", 0, (2,)), ("Grant", 5, ())],
+        2: [("Grant", 0, (1, 3)), ("Schedule", 0, (1, 3)), ("Grant", 7, ())],
+        3: [("Grant", 0, (2,)), ("Schedule", 0, (2,)), ("Grant", 6, ()), ("Grant", 9, ())],
+    }
+    sent = [(k, sorted((i, m.t_ns) for i, m in msgs.items())) for k, msgs in swarm.log]
     if release == "sequential":
-        assert cmds[2:] == [("Grant", 5, {1: ()}), ("Grant", 6, {3: ()}), ("Grant", 7, {2: ()}),
-                            ("Grant", 9, {3: ()})]
+        assert sent[2:] == [("Grant", [(1, 5)]), ("Grant", [(3, 6)]), ("Grant", [(2, 7)]),
+                            ("Grant", [(3, 9)])]
         assert env.handoffs == 6
-    else:   # 1 at 5 and 3 at 6 read 2 (due at 7) and nothing else: one hand-off
+    else:   # 1 at 5 and 3 at 6 read 2 (due at 7) and nothing else: one hand-off, one submission
+        assert sent[2:] == [("Grant", [(1, 5), (3, 6)]), ("Grant", [(2, 7)]), ("Grant", [(3, 9)])]
         assert env.handoffs == 5
 
 

@@ -50,30 +50,44 @@ class Books:
         self.index = dict.fromkeys(nbrs, 0)   # records placed for each agent so far
         self.bound: float | None = None       # D beyond which the run has diverged (set at t = 0)
         self.verdict: RunDiverged | None = None
+        self._fresh = False                   # samples came since the rows were last looked at
         self._writer = _Writer(threaded)
 
     def add(self, agent: int, events: Iterable[EventRecord] = (),
             messages: Iterable[MessageRecord] = (), samples: Iterable[Sample] = ()) -> None:
         """Record agent ``agent``'s records; complete rows are written, and may give the verdict."""
-        rec, tally, put = self.rec, self.tally, self._writer.put
+        rec, tally = self.rec, self.tally
         k = self.index[agent]
-        for ev in events:
-            tally.event(ev)
-            put(rec.event, ev, (agent, k))
-            k += 1
-        for m in messages:
-            tally.message(m)
-            put(rec.message, m, (agent, k))
-            k += 1
+        if self._writer.threaded:
+            put = self._writer.put
+            for ev in events:
+                tally.event(ev)
+                put(rec.event, ev, (agent, k))
+                k += 1
+            for m in messages:
+                tally.message(m)
+                put(rec.message, m, (agent, k))
+                k += 1
+        else:   # the same, without the hand-over (the hot path of an in-process run)
+            for ev in events:
+                tally.event(ev)
+                rec.event(ev, (agent, k))
+                k += 1
+            for m in messages:
+                tally.message(m)
+                rec.message(m, (agent, k))
+                k += 1
         self.index[agent] = k
         for s in samples:
             self.pending.setdefault(s.t_ns, {})[agent] = s
+            self._fresh = True
 
     def settle(self) -> None:
         """Write the rows every agent has delivered; the first row beyond the bound (or not
         finite) is the verdict, and no row after it is written."""
-        if self.verdict is not None:
+        if self.verdict is not None or not self._fresh:
             return
+        self._fresh = False
         for g in sorted(self.pending):
             row = self.pending[g]
             if len(row) < self.n:
@@ -120,6 +134,7 @@ class _Writer:
     """Runs the recorder's calls in order: at once, or on a second thread (FIFO)."""
 
     def __init__(self, threaded: bool) -> None:
+        self.threaded = threaded
         self._error: BaseException | None = None
         self._q: queue.SimpleQueue | None = None
         self._thread: threading.Thread | None = None

@@ -90,6 +90,8 @@ class Environment:
         self._micro: dict[int, int] = {}
         self._on_time = on_time
         self._footprint: Callable[[Event], Footprint] | None = None
+        self._outbox: dict[int, bytes] = {}
+        self._outbox_what: list[str] = []
         self._within: Footprint | None = None   # the footprint of the work being done
 
     # ---------------------------------------------------------------- what handlers call
@@ -139,15 +141,23 @@ class Environment:
         if self.release.waits:
             then(self.swarm.command(commands, what))
             return
-        busy = self._job_of.keys() & commands.keys()
-        if busy or not footprint.writes.issuperset(commands):
-            raise RunError(f"{what}: agents {sorted(busy or set(commands) - footprint.writes)} "
-                           f"are commanded outside the footprint of the work, or while busy")
+        if not footprint.writes.issuperset(commands):   # (a busy agent: the swarm refuses it)
+            raise RunError(f"{what}: agents {sorted(set(commands) - footprint.writes)} are "
+                           f"commanded outside the footprint of the work")
         jid = next(self._job_ids)
-        self.swarm.submit(commands, what)
+        self._outbox.update(commands)   # sent with the others of this hand-off (`_send`)
+        self._outbox_what.append(what)
         self._jobs[jid] = _Job(self.now, self.phase, set(commands), {}, then, footprint)
         for i in commands:
             self._job_of[i] = jid
+
+    def _send(self) -> None:
+        """Send the commands of the work just handed over, in one submission."""
+        if self._outbox:
+            whats = self._outbox_what
+            what = whats[0] if len(whats) == 1 else f"{', '.join(whats[:3])}{' ...' * (len(whats) > 3)}"
+            out, self._outbox, self._outbox_what = self._outbox, {}, []
+            self.swarm.submit(out, what)
 
     def record(self, agent: int, events: Iterable[EventRecord] = (),
                messages: Iterable[MessageRecord] = (), samples: Iterable[Sample] = ()) -> None:
@@ -184,15 +194,10 @@ class Environment:
             if groups:
                 self.handoffs += 1
                 jobs0 = len(self._jobs)
-                for g in groups:
+                for g, fp in groups:
                     self.now, self.phase = g[0][0], Phase(g[0][1])
-                    events = [it[3] for it in g]
-                    if check:
-                        fp = protocol.footprint(events[0])
-                        for ev in events[1:]:
-                            fp = fp | protocol.footprint(ev)
-                        self._within = fp
-                    protocol.handle(self, self.now, self.phase, events)
+                    self._within = fp if check else None
+                    protocol.handle(self, self.now, self.phase, [it[3] for it in g])
                     self._within = None
                     self._settle()
                 # what was handed over is in flight now, with the footprints that held back the
@@ -203,6 +208,7 @@ class Environment:
                 fresh = True
             else:
                 break
+            self._send()
             self._advance()
         self._advance()
 
@@ -235,7 +241,7 @@ class Environment:
             self._within = job.footprint
             job.then(dict(sorted(job.reports.items())))
             self._within = None
-            self._settle()
+        self._settle()   # once for all the work that came back, whose reports are in
 
     def _settle(self) -> None:
         self.books.settle()

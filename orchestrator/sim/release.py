@@ -45,10 +45,7 @@ class Footprint:
         return Footprint(self.writes | other.writes, self.reads | other.reads)
 
 
-def blocked_by(fp: Footprint, writes: set[int], reads: set[int]) -> bool:
-    """Whether ``fp`` conflicts with anything that writes ``writes`` and reads ``reads``."""
-    return not fp.writes.isdisjoint(writes) or not fp.writes.isdisjoint(reads) \
-        or not fp.reads.isdisjoint(writes)
+Group = tuple[list[Item], "Footprint | None"]   # events handed over together, and their footprint
 
 
 class Release(Protocol):
@@ -58,22 +55,7 @@ class Release(Protocol):
     waits: bool       # every command is answered before the next event is handled
 
     def select(self, queue: list[Item], horizon_ns: int, footprint: Callable[[Event], Footprint],
-               busy_writes: set[int], busy_reads: set[int], n_agents: int) -> list[list[Item]]: ...
-
-
-def _groups_at_front(queue: list[Item], horizon_ns: int):
-    """The queue in order, as runs of items of one (instant, phase), before the horizon."""
-    items = sorted(queue)
-    k, n = 0, len(items)
-    while k < n:
-        t, ph = items[k][0], items[k][1]
-        if t >= horizon_ns:
-            return
-        j = k + 1
-        while j < n and items[j][0] == t and items[j][1] == ph:
-            j += 1
-        yield items[k:j]
-        k = j
+               busy_writes: set[int], busy_reads: set[int], n_agents: int) -> list[Group]: ...
 
 
 class Sequential:
@@ -83,41 +65,58 @@ class Sequential:
     waits = True
 
     def select(self, queue: list[Item], horizon_ns: int, footprint: Callable[[Event], Footprint],
-               busy_writes: set[int], busy_reads: set[int], n_agents: int) -> list[list[Item]]:
+               busy_writes: set[int], busy_reads: set[int], n_agents: int) -> list[Group]:
         if not queue or queue[0][0] >= horizon_ns:
             return []
         t, ph = queue[0][0], queue[0][1]
         group = []
         while queue and queue[0][0] == t and queue[0][1] == ph:
             group.append(heapq.heappop(queue))
-        return [group]
+        return [(group, None)]
 
 
 class ConservativeParallel:
-    """Every group the readiness rule allows now, earliest first."""
+    """Every group the readiness rule allows now, earliest first, with its footprint."""
 
     name = "parallel"
     waits = False
 
     def select(self, queue: list[Item], horizon_ns: int, footprint: Callable[[Event], Footprint],
-               busy_writes: set[int], busy_reads: set[int], n_agents: int) -> list[list[Item]]:
-        W, R = set(busy_writes), set(busy_reads)
-        out: list[list[Item]] = []
-        for same in _groups_at_front(queue, horizon_ns):
+               busy_writes: set[int], busy_reads: set[int], n_agents: int) -> list[Group]:
+        if not queue or queue[0][0] >= horizon_ns:
+            return []
+        W, R = set(busy_writes), set(busy_reads)   # what the earlier work writes and reads
+        taken_all = W | R                          # agents no further work may write
+        out: list[Group] = []
+        taken: set[int] = set()                    # sequence numbers handed over
+        items = sorted(queue)
+        k, n = 0, len(items)
+        while k < n:
+            t, ph = items[k][0], items[k][1]
+            if t >= horizon_ns:
+                break
+            j = k + 1
+            while j < n and items[j][0] == t and items[j][1] == ph:
+                j += 1
+            same = items[k:j]
+            k = j
             fps = [footprint(it[3]) for it in same]
-            for comp in _components(fps):
+            for comp in ([[0]] if len(same) == 1 else _components(fps)):
                 fp = fps[comp[0]]
                 for c in comp[1:]:
                     fp = fp | fps[c]
-                if not blocked_by(fp, W, R):
-                    out.append([same[c] for c in comp])
-                W |= fp.writes
-                R |= fp.reads
-            if len(W | R) >= n_agents:   # every agent is taken: nothing further can go
+                w, r = fp.writes, fp.reads
+                if w.isdisjoint(W) and w.isdisjoint(R) and r.isdisjoint(W):
+                    out.append(([same[c] for c in comp], fp))
+                    taken.update(same[c][2] for c in comp)
+                W |= w
+                R |= r
+                taken_all |= w
+                taken_all |= r
+            if len(taken_all) >= n_agents:   # every agent is taken: nothing further can go
                 break
-        if out:
-            taken = {id(it) for g in out for it in g}
-            queue[:] = [it for it in queue if id(it) not in taken]
+        if taken:
+            queue[:] = [it for it in queue if it[2] not in taken]
             heapq.heapify(queue)
         return out
 

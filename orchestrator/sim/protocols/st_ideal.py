@@ -31,6 +31,17 @@ class SelfTriggeredIdeal:
         return self.fp[event.agent]
 
     def handle(self, env: Environment, t: int, phase: Phase, events: list[Event]) -> None:
+        if len(events) == 1 and phase == Phase.SAMPLE:   # alone at its instant: no Schedule
+            i = events[0].agent
+
+            def alone(reports: dict[int, wire.Report]) -> None:
+                rep = reports[i]
+                env.record_report(i, rep)
+                env.schedule(env.later_instant(i, t, rep.next_ns), Sample(i))
+
+            env.command({i: wire.Grant(env.run_id, t, []).encode()}, f"Grant of agent {i} at t = {t} ns",
+                        alone, self.fp[i])
+            return
         due = sorted(ev.agent for ev in events)
         fp = self.fp[due[0]]
         for i in due[1:]:
