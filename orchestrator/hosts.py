@@ -223,11 +223,11 @@ class Host:
     0 when every agent exited 0 (the orchestrator stopped them at the end of its run), 1 when one
     did not, 130 / 143 when the host command was interrupted (SIGINT / SIGTERM)."""
 
-    def __init__(self, connect: str, run: str, agents: tuple[int, ...], *, timeout: float = 7.0,
+    def __init__(self, connect: str, run_id: str, agents: tuple[int, ...], *, timeout: float = 7.0,
                  start_timeout: float = 60.0, name: str | None = None,
                  env: dict[str, str] | None = None) -> None:
         self.connect = connect
-        self.run = run
+        self.run_id = run_id
         self.agents = tuple(agents)
         self.timeout = timeout
         self.start_timeout = start_timeout
@@ -251,14 +251,14 @@ class Host:
         token = launcher = None
         failure: str | None = None
         try:
-            token = session.liveliness().declare_token(keys.host(self.run, self.name, self.agents))
+            token = session.liveliness().declare_token(keys.host(self.run_id, self.name, self.agents))
             launcher = Launcher(self.env, self.start_timeout, on_gone=lambda _: self._wake.set())
             for i in self.agents:
                 if self.signum is not None:
                     break
-                self.procs[i] = launcher.spawn(i, self.connect, self.run, self.timeout)
+                self.procs[i] = launcher.spawn(i, self.connect, self.run_id, self.timeout)
             if self.procs:
-                log.info(f"host {self.name}: agents {format_ids(self.procs)} of run {self.run} started "
+                log.info(f"host {self.name}: agents {format_ids(self.procs)} of run {self.run_id} started "
                          f"(pids {', '.join(str(p.pid) for p in self.procs.values())}), connected "
                          f"to {self.connect}")
             failure = self._watch(session, launcher)

@@ -260,17 +260,17 @@ def test_malformed_traffic_is_rejected_and_the_run_is_unchanged(paper, reference
         def spray() -> None:
             time.sleep(0.3)  # past t = 0, so that the estimate dated 0 below is stale
             with zenoh.open(zenoh_config.load("agent", connect=sw.endpoint)) as s:
-                junk = [b"\x00\xffgarbage", msgpack.packb({"x": 1}), msgpack.packb([3, sw.run, 5]),
+                junk = [b"\x00\xffgarbage", msgpack.packb({"x": 1}), msgpack.packb([3, sw.run_id, 5]),
                         wire.Estimate("0ther0rn", 10**6, 2, [1.0, 2.0, 3.0]).encode(),
-                        wire.Estimate(sw.run, 0, 2, [1e6, 1e6, 1e6]).encode(),       # stale, claims 2
-                        wire.Estimate(sw.run, 10**6, 5, [0.0, 0.0, 0.0]).encode(),   # wrong sender
-                        msgpack.packb([2, sw.run, 0, 1, ["__import__('os').system('touch /tmp/pwn')"], [], []])]
+                        wire.Estimate(sw.run_id, 0, 2, [1e6, 1e6, 1e6]).encode(),       # stale, claims 2
+                        wire.Estimate(sw.run_id, 10**6, 5, [0.0, 0.0, 0.0]).encode(),   # wrong sender
+                        msgpack.packb([2, sw.run_id, 0, 1, ["__import__('os').system('touch /tmp/pwn')"], [], []])]
                 while not stop.is_set():
                     for i in range(1, sc.n_agents + 1):
                         for j in junk:
-                            s.put(keys.key(sw.run, 2 if i == 1 else i, "est"), j)
+                            s.put(keys.key(sw.run_id, 2 if i == 1 else i, "est"), j)
                         for what in ("state", "ctl"):
-                            for reply in s.get(keys.key(sw.run, i, what), payload=junk[sent["n"] % 3], timeout=1.0):
+                            for reply in s.get(keys.key(sw.run_id, i, what), payload=junk[sent["n"] % 3], timeout=1.0):
                                 pass
                         sent["n"] += 1
                     time.sleep(0.01)
