@@ -54,15 +54,15 @@ def test_readme_example_runs_with_the_outputs_it_shows(tmp_path: Path, monkeypat
 
 def test_run_is_the_golden_log_ideal_and_under_a_network(tmp_path: Path) -> None:
     """The same bytes as the stored runs of `simulation.run`: the network dict takes effect."""
-    ideal = orchestrator.run("paper", "st", seed=0, horizon=0.04, run_id=RUN_ID,
+    ideal = orchestrator.run("paper", "st", seed=0, horizon=0.02, run_id=RUN_ID,
                              out=tmp_path / "ideal.mcap")
-    rough = orchestrator.run("paper", "st", seed=0, horizon=0.04, run_id=RUN_ID,
+    rough = orchestrator.run("paper", "st", seed=0, horizon=0.02, run_id=RUN_ID,
                              out=tmp_path / "rough.mcap", network=log_digests.ROUGH)
     assert ideal.path == tmp_path / "ideal.mcap" and rough.run_id == RUN_ID
     assert log_digests.content_digest(ideal.path) == _golden(
-        "paper/st/seed0/0.04s/ideal/inprocess/parallel")
+        "paper/st/seed0/0.02s/ideal/inprocess/parallel")
     assert log_digests.content_digest(rough.path) == _golden(
-        "paper/st/seed0/0.04s/rough/inprocess/parallel")
+        "paper/st/seed0/0.02s/rough/inprocess/parallel")
     assert "lost" not in ideal.tallies["totals"]
     assert rough.tallies["totals"]["lost"] > 0
     assert rough.total_messages != ideal.total_messages

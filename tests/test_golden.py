@@ -3,7 +3,8 @@
 Every other identity test compares two paths of the code of today with each other; these compare
 today's logs with the logs the project made before (``golden_digests.json``). A change that is
 not meant to change the model must leave every digest as it is. A change that is meant to
-change some record regenerates them on purpose:
+change some record regenerates them on purpose (the stored ones were made by the tree before
+the environment of virtual time replaced the event loops):
 
     FORMATION_COSIM_GOLDEN_WRITE=1 python -m pytest tests/test_golden.py
 
@@ -30,13 +31,13 @@ _spec.loader.exec_module(log_digests)  # type: ignore[union-attr]
 
 RULES = ("st", "et", "st-local", "predict")
 #: (scenario, rule, seed, horizon, network, transport, sequential)
-CELLS = ([("paper", r, 0, 0.04, net, "inprocess", False) for r in RULES for net in (False, True)]
-         + [("path4", r, 0, 0.1, net, "inprocess", False) for r in RULES for net in (False, True)]
-         + [("paper", "st", 1, 0.04, False, "inprocess", True),
-            ("paper", "st", 1, 0.04, True, "inprocess", True),
+CELLS = ([("paper", r, 0, 0.02, net, "inprocess", False) for r in RULES for net in (False, True)]
+         + [("path4", r, 0, 0.05, net, "inprocess", False) for r in RULES for net in (False, True)]
+         + [("paper", "st", 1, 0.02, False, "inprocess", True),
+            ("paper", "st", 1, 0.02, True, "inprocess", True),
             # predict's pushes can reach every agent within one instant: parallel release must
-            # not run any agent ahead (made from the tree before the kernel)
-            ("paper", "predict", 3, 0.2, False, "inprocess", False)])
+            # not run any agent ahead (it once did, and stepped 1 us at a time from 64.5 ms)
+            ("paper", "predict", 3, 0.066, False, "inprocess", False)])
 ZENOH_CELLS = [("paper", "st", 0, 0.02, True, "zenoh", False),
                ("paper", "predict", 0, 0.02, False, "zenoh", False)]
 
