@@ -14,7 +14,7 @@ from typing import Callable
 import pytest
 
 from agent import wire
-from agent.records import KIND_PUSH, KIND_REPLY, message_wire
+from agent.records import KIND_PUSH, KIND_REPLY, EventRecord, MessageRecord, message_wire
 from orchestrator.errors import RunError
 from orchestrator.network import read_network
 from orchestrator.sim import (ClockError, ConservativeParallel, Environment, Footprint, IdealLinks,
@@ -73,6 +73,10 @@ class StubBooks:
 
     def add(self, agent, events=(), messages=(), samples=()) -> None:
         self.added.append((agent, list(events), list(messages)))
+
+    def add_wire(self, agent, events, messages, samples) -> None:
+        self.add(agent, [EventRecord.from_wire(agent, v) for v in events],
+                 [m if type(m) is MessageRecord else MessageRecord.from_wire(m) for m in messages])
 
     def settle(self) -> None:
         pass

@@ -48,9 +48,9 @@ def test_without_innovation_the_prediction_is_exact(exact) -> None:
 
         verdict = None
 
-        def add(self, agent, events=(), messages=(), samples=()) -> None:
+        def add_wire(self, agent, events, messages, samples) -> None:
             pushes.extend((m.t_ns, m.sender) for m in messages if m.kind == KIND_PUSH)
-            controls.update((e.t_ns, agent) for e in events)
+            controls.update((e[0], agent) for e in events)
 
         def release(self, upto_ns: int) -> None:
             pass

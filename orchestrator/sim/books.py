@@ -55,29 +55,45 @@ class Books:
 
     def add(self, agent: int, events: Iterable[EventRecord] = (),
             messages: Iterable[MessageRecord] = (), samples: Iterable[Sample] = ()) -> None:
-        """Record agent ``agent``'s records; complete rows are written, and may give the verdict."""
-        rec, tally = self.rec, self.tally
+        """Record agent ``agent``'s records; complete rows are written by `settle`."""
+        events, messages = list(events), list(messages)
         k = self.index[agent]
+        self.index[agent] = k + len(events) + len(messages)
         if self._writer.threaded:
-            put = self._writer.put
-            for ev in events:
-                tally.event(ev)
-                put(rec.event, ev, (agent, k))
-                k += 1
-            for m in messages:
-                tally.message(m)
-                put(rec.message, m, (agent, k))
-                k += 1
-        else:   # the same, without the hand-over (the hot path of an in-process run)
-            for ev in events:
-                tally.event(ev)
-                rec.event(ev, (agent, k))
-                k += 1
-            for m in messages:
-                tally.message(m)
-                rec.message(m, (agent, k))
-                k += 1
-        self.index[agent] = k
+            self._writer.put(self._place, agent, k, events, messages)
+        else:
+            self._place(agent, k, events, messages)
+        self._sampled(agent, samples)
+
+    def add_wire(self, agent: int, events: list, messages: list, samples: list) -> None:
+        """`add` of the wire forms an agent reports (``messages`` may be records already);
+        with a second thread, its events and messages are decoded there."""
+        k = self.index[agent]
+        self.index[agent] = k + len(events) + len(messages)
+        if self._writer.threaded:
+            self._writer.put(self._place_wire, agent, k, events, messages)
+        else:
+            self._place_wire(agent, k, events, messages)
+        self._sampled(agent, [Sample.from_wire(v) for v in samples])
+
+    def _place_wire(self, agent: int, k: int, events: list, messages: list) -> None:
+        self._place(agent, k, [EventRecord.from_wire(agent, v) for v in events],
+                    [m if type(m) is MessageRecord else MessageRecord.from_wire(m) for m in messages])
+
+    def _place(self, agent: int, k: int, events: list[EventRecord],
+               messages: list[MessageRecord]) -> None:
+        """Count and write one agent's records, from its ``k``-th on."""
+        rec, tally = self.rec, self.tally
+        for ev in events:
+            tally.event(ev)
+            rec.event(ev, (agent, k))
+            k += 1
+        for m in messages:
+            tally.message(m)
+            rec.message(m, (agent, k))
+            k += 1
+
+    def _sampled(self, agent: int, samples: Iterable[Sample]) -> None:
         for s in samples:
             self.pending.setdefault(s.t_ns, {})[agent] = s
             self._fresh = True

@@ -167,11 +167,9 @@ class Environment:
     def record_report(self, agent: int, rep: wire.Report,
                       messages: Iterable[MessageRecord] | None = None) -> None:
         """Record what an agent's report carries: its events, its messages (or ``messages``,
-        the links' records of them) and its grid samples, decoded once here."""
-        self.books.add(agent, [EventRecord.from_wire(agent, v) for v in rep.events],
-                       [MessageRecord.from_wire(v) for v in rep.messages] if messages is None
-                       else messages,
-                       [Sample.from_wire(v) for v in rep.telemetry])
+        the links' records of them) and its grid samples, each decoded once (`Books.add_wire`)."""
+        self.books.add_wire(agent, rep.events, rep.messages if messages is None else messages,
+                            rep.telemetry)
 
     # ---------------------------------------------------------------- the loop
     def run(self, protocol: Protocol) -> None:
