@@ -96,10 +96,7 @@ class Predictive:
     def _plan_step(self, env: Environment, t: int, agents: list[int]) -> None:
         def planned(reports: dict[int, wire.Report]) -> None:
             for i, rep in reports.items():
-                n = rep.next_ns
-                if n <= t:
-                    raise RunError(f"agent {i} planned t = {n} ns at t = {t} ns; expected a later "
-                                   f"instant", agent=i)
+                n = env.later_instant(i, t, rep.next_ns)
                 self.planned[i] = n
                 if n < env.horizon_ns:
                     env.schedule(n, Due(i))
