@@ -56,25 +56,24 @@ class Books:
     def add(self, agent: int, events: Iterable[EventRecord] = (),
             messages: Iterable[MessageRecord] = (), samples: Iterable[Sample] = ()) -> None:
         """Record agent ``agent``'s records; complete rows are written by `settle`."""
-        events, messages = list(events), list(messages)
-        k = self.index[agent]
-        self.index[agent] = k + len(events) + len(messages)
-        if self._writer.threaded:
-            self._writer.put(self._place, agent, k, events, messages)
-        else:
-            self._place(agent, k, events, messages)
-        self._sampled(agent, samples)
+        self._add(agent, list(events), list(messages), self._place, samples)
 
     def add_wire(self, agent: int, events: list, messages: list, samples: list) -> None:
         """`add` of the wire forms an agent reports (``messages`` may be records already);
         with a second thread, its events and messages are decoded there."""
-        k = self.index[agent]
+        self._add(agent, events, messages, self._place_wire, [Sample.from_wire(v) for v in samples])
+
+    def _add(self, agent: int, events: list, messages: list, place: Callable,
+             samples: Iterable[Sample]) -> None:
+        k = self.index[agent]   # each record's place among the agent's, given here, in order
         self.index[agent] = k + len(events) + len(messages)
         if self._writer.threaded:
-            self._writer.put(self._place_wire, agent, k, events, messages)
+            self._writer.put(place, agent, k, events, messages)
         else:
-            self._place_wire(agent, k, events, messages)
-        self._sampled(agent, [Sample.from_wire(v) for v in samples])
+            place(agent, k, events, messages)
+        for s in samples:
+            self.pending.setdefault(s.t_ns, {})[agent] = s
+            self._fresh = True
 
     def _place_wire(self, agent: int, k: int, events: list, messages: list) -> None:
         self._place(agent, k, [EventRecord.from_wire(agent, v) for v in events],
@@ -92,11 +91,6 @@ class Books:
             tally.message(m)
             rec.message(m, (agent, k))
             k += 1
-
-    def _sampled(self, agent: int, samples: Iterable[Sample]) -> None:
-        for s in samples:
-            self.pending.setdefault(s.t_ns, {})[agent] = s
-            self._fresh = True
 
     def settle(self) -> None:
         """Write the rows every agent has delivered; the first row beyond the bound (or not
