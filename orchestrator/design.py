@@ -195,7 +195,40 @@ def _omega_ln(norm_A: float, x: float) -> float:
 
 
 def design(scenario: Scenario) -> Design:
-    """Compute the design of ``scenario``. Never raises for a violated condition."""
+    """Compute the design of a scenario: the gains and thresholds its agents run with.
+
+    P from the Riccati equation (32), K = B^T P, the norms and bounds of Theorems 1-4, the
+    thresholds mu_e and mu_E (given, or derived), and every condition of the theorems with
+    whether it holds. A violated condition is reported in ``checks``, never raised (the
+    paper's own parameters violate (30)).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A validated scenario (`orchestrator.scenario.load_scenario`).
+
+    Returns
+    -------
+    Design
+        ``P``, ``K``, ``mu_e``, ``mu_E``, ``lambda_2``, ``lambda_N``, the norms and bounds, and
+        ``checks`` (one `Check` per condition). When mu_e and mu_E cannot be resolved they are
+        None and ``runnable`` is False (`require_runnable` then raises). ``to_dict()`` is what a
+        log stores.
+
+    Raises
+    ------
+    ScenarioError
+        The Riccati equation (32) has no finite stabilising solution for ``control.alpha``,
+        ``beta`` and ``gamma``.
+
+    Examples
+    --------
+    >>> from orchestrator.design import design
+    >>> from orchestrator.scenario import load_scenario
+    >>> d = design(load_scenario("paper"))
+    >>> d.K.shape, d.mu_e, d.mu_E, d.runnable, round(d.lambda_2, 4)
+    ((3, 3), 0.45, 0.06, True, 0.5858)
+    """
     s = scenario
     A, B, C, G = s.A, s.B, s.C, s.G
     n = s.n

@@ -194,7 +194,7 @@ def test_the_package_exports_the_function_and_imports_nothing_heavy() -> None:
     assert orchestrator.RunResult.load.__doc__ and "Returns" in orchestrator.run.__doc__
 
 
-@pytest.mark.parametrize("obj", ["run", "RunResult", "scenario.load_scenario"])
+@pytest.mark.parametrize("obj", ["run", "RunResult", "scenario.load_scenario", "design.design"])
 def test_the_docstring_examples_show_what_they_give(obj: str, tmp_path: Path, monkeypatch) -> None:
     """The examples that write logs/ where they run are skipped by doctest; here they run."""
     import importlib

@@ -203,9 +203,33 @@ def _readonly(*arrays: np.ndarray) -> None:
 
 
 def load_run(path: str | Path | Log) -> RunLog:
-    """Read a log of `python -m orchestrator run` into a `RunLog` (one pass over the file).
+    """Read a run's MCAP log back as arrays, in one pass over the file.
 
-    A `LogError` when the file is not such a log, is damaged, or holds records of another shape.
+    Parameters
+    ----------
+    path : str, pathlib.Path or Log
+        A log written by ``python -m orchestrator run``, `orchestrator.run` (``RunResult.path``)
+        or a sweep, or a `Log` already open. A log without a summary (an interrupted run) is
+        read and checked the same way as a finished one.
+
+    Returns
+    -------
+    RunLog
+        The scenario, design and run metadata, the recording grid with the states on it, and
+        every event and message as numpy structured arrays.
+
+    Raises
+    ------
+    LogError
+        The file is missing, not MCAP, damaged or cut, a log of another tool, or holds records
+        of another shape; the message names the file and what is wrong.
+
+    Examples
+    --------
+    >>> import orchestrator
+    >>> run = orchestrator.load_run("logs/paper_st_seed0.mcap")     # doctest: +SKIP
+    >>> run.x.shape                                                  # doctest: +SKIP
+    (8, 1501, 3)
     """
     # The hundreds of thousands of small records of a large log hold no reference cycles: the
     # cyclic collector, which would walk them again and again as they pile up, is paused
