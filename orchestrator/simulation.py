@@ -10,27 +10,20 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
-import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-
 from agent import rules, trace, wire
 from agent.config import AgentConfig
-from agent.records import (NS, ErrorRecord, EventRecord, FormationRecord, MessageRecord, Sample,
-                           StateRecord)
-
+from agent.records import NS, ErrorRecord
 from agent.units import to_ns
 
-from .sim import RELEASES, Books, Environment, IdealLinks, NetworkLinks, protocol_for
 from .errors import RunDiverged, RunError
-from .metrics import formation_spread
-from .progress import Progress
 from .log import Recorder
+from .progress import Progress
+from .sim import RELEASES, Books, Environment, IdealLinks, NetworkLinks, protocol_for
 from .result import RunResult
 from .swarm import InProcessSwarm, Swarm, ZenohSwarm
 from .tallies import Tally
