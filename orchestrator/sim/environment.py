@@ -82,7 +82,7 @@ class Environment:
         self.handoffs = 0            # times the release handed events over
         self._queue: list[Item] = []
         self._seq = itertools.count()
-        self._scheduled = 0
+        self._scheduled = 0           # events ever scheduled
         self._jobs: dict[int, _Job] = {}
         self._job_of: dict[int, int] = {}
         self._job_ids = itertools.count(1)
@@ -187,7 +187,7 @@ class Environment:
                 for job in self._jobs.values():
                     W |= job.footprint.writes
                     R |= job.footprint.reads
-                seq0 = self._seq_now()
+                seq0 = self._scheduled
                 groups = self.release.select(self._queue, self.horizon_ns, protocol.footprint, W, R, n)
             if groups:
                 self.handoffs += 1
@@ -200,7 +200,7 @@ class Environment:
                     self._settle()
                 # what was handed over is in flight now, with the footprints that held back the
                 # rest: look again only if the handlers made events or some work is done already
-                fresh = self._seq_now() != seq0 or len(self._jobs) < jobs0 + len(groups)
+                fresh = self._scheduled != seq0 or len(self._jobs) < jobs0 + len(groups)
             elif self._jobs:
                 self._collect()
                 fresh = True
@@ -219,10 +219,6 @@ class Environment:
         self._settle()
         self._released = self.horizon_ns
         self.books.release(self.horizon_ns)
-
-    def _seq_now(self) -> int:
-        """How many events were ever scheduled (the next sequence number)."""
-        return self._scheduled
 
     def _collect(self) -> None:
         done = []

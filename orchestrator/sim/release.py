@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import heapq
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Callable, Iterable, Protocol
 
 from .events import Event
 
@@ -43,6 +43,15 @@ class Footprint:
 
     def __or__(self, other: "Footprint") -> "Footprint":
         return Footprint(self.writes | other.writes, self.reads | other.reads)
+
+
+def union(fps: Iterable[Footprint]) -> Footprint:
+    """What all of ``fps`` write and read (at least one)."""
+    it = iter(fps)
+    fp = next(it)
+    for other in it:
+        fp = fp | other
+    return fp
 
 
 Group = tuple[list[Item], "Footprint | None"]   # events handed over together, and their footprint
@@ -102,9 +111,7 @@ class ConservativeParallel:
             k = j
             fps = [footprint(it[3]) for it in same]
             for comp in ([[0]] if len(same) == 1 else _components(fps)):
-                fp = fps[comp[0]]
-                for c in comp[1:]:
-                    fp = fp | fps[c]
+                fp = union(fps[c] for c in comp)
                 w, r = fp.writes, fp.reads
                 if w.isdisjoint(W) and w.isdisjoint(R) and r.isdisjoint(W):
                     out.append(([same[c] for c in comp], fp))

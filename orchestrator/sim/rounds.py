@@ -11,7 +11,7 @@ from __future__ import annotations
 from .environment import Environment
 from .events import Event, Phase, Sample
 from .links import IdealLinks
-from .release import ConservativeParallel, Footprint
+from .release import ConservativeParallel, Footprint, union
 
 
 def conservative_rounds(instants: dict[int, list[int]], adj: dict[int, tuple[int, ...]]) -> int:
@@ -43,9 +43,7 @@ class _Replay:
 
     def handle(self, env: Environment, t: int, phase: Phase, events: list[Event]) -> None:
         agents = sorted(ev.agent for ev in events)
-        fp = self.fp[agents[0]]
-        for i in agents[1:]:
-            fp = fp | self.fp[i]
+        fp = union(self.fp[i] for i in agents)
 
         def done(_reports: dict) -> None:
             for i in agents:

@@ -13,7 +13,7 @@ from agent import wire
 
 from ..environment import Environment
 from ..events import Event, Phase, Planning, Sample
-from ..release import Footprint
+from ..release import Footprint, union
 
 
 class SelfTriggeredIdeal:
@@ -43,12 +43,10 @@ class SelfTriggeredIdeal:
                         alone, self.fp[i])
             return
         due = sorted(ev.agent for ev in events)
-        fp = self.fp[due[0]]
-        for i in due[1:]:
-            fp = fp | self.fp[i]
+        fp = union(self.fp[i] for i in due)
+        group = set(due)
+        cot = {i: [j for j in self.adj[i] if j in group] for i in due}
         if phase == Phase.SAMPLE:
-            group = set(due)
-            cot = {i: [j for j in self.adj[i] if j in group] for i in due}
 
             def granted(reports: dict[int, wire.Report]) -> None:
                 for i, rep in reports.items():
@@ -61,8 +59,6 @@ class SelfTriggeredIdeal:
             env.command({i: wire.Grant(env.run_id, t, cot[i]).encode() for i in due},
                         _what("Grant", t, due), granted, fp)
         else:  # PLANNING: the same-instant neighbours, after every one of them sampled
-            group = set(due)
-            cot = {i: [j for j in self.adj[i] if j in group] for i in due}
 
             def scheduled(reports: dict[int, wire.Report]) -> None:
                 for i, rep in reports.items():

@@ -25,7 +25,7 @@ from ...errors import RunError
 from ..environment import Environment
 from ..events import Application, Arrival, Delivery, Event, Phase, Sample, Timeout
 from ..links import arrival_of, match_sent
-from ..release import Footprint
+from ..release import Footprint, union
 
 
 @dataclass
@@ -118,7 +118,6 @@ class SelfTriggeredNetwork:
         for ev in events:
             fetch.setdefault(ev.agent, []).append(ev)   # type: ignore[arg-type]
         cmds, sent = {}, {}
-        fp = None
         for i in sorted(fetch):
             f = fetch[i]
             rids = {d.target: d.round_id for d in f}
@@ -134,7 +133,6 @@ class SelfTriggeredNetwork:
                     env.schedule(a, Arrival(i, j, t, rids[j]))
             sent[i] = msgs
             env.record(i, messages=msgs)
-            fp = self.wide[i] if fp is None else fp | self.wide[i]
 
         def fetched(reports: dict[int, wire.Report]) -> None:
             for i, rep in reports.items():
@@ -144,14 +142,11 @@ class SelfTriggeredNetwork:
                     raise RunError(f"agent {i} reported events or samples in {what}; expected "
                                    f"only the replies it received", agent=i)
 
-        env.command(cmds, f"Fetch at t = {t} ns", fetched, fp)
+        env.command(cmds, f"Fetch at t = {t} ns", fetched, union(self.wide[i] for i in cmds))
 
     def _apply(self, env: Environment, t: int, agents: list[int]) -> None:
         cmds = {i: wire.Apply(env.run_id, t, self.rounds[i].t_k,
                               [self.held[i].get(j, -1) for j in self.adj[i]]).encode() for i in agents}
-        fp = self.wide[agents[0]]
-        for i in agents[1:]:
-            fp = fp | self.wide[i]
 
         def applied(reports: dict[int, wire.Report]) -> None:
             for i, rep in reports.items():
@@ -160,4 +155,4 @@ class SelfTriggeredNetwork:
                 env.schedule(nxt, Sample(i))
                 env.record_report(i, rep)
 
-        env.command(cmds, f"Apply at t = {t} ns", applied, fp)
+        env.command(cmds, f"Apply at t = {t} ns", applied, union(self.wide[i] for i in agents))
