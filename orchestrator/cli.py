@@ -20,7 +20,7 @@ from .outpaths import OutputPathError
 
 #: Subcommands, in the order --help lists them.
 COMMANDS = ["run", "design", "count", "replay", "plot", "compare", "sweep", "bench", "host",
-            "router"]
+            "router", "certs"]
 
 EXAMPLES = """examples:
   python -m orchestrator run

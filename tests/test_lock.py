@@ -28,7 +28,7 @@ def test_readme_and_ci_install_from_the_lock() -> None:
     assert len(installs) == 3, installs
     for line in installs:
         assert re.search(r"pip install (--quiet )?-c requirements.lock -e '?\.", line), line
-    assert "-e '.[test,live,pandas]'" in ci and "-e '.[test,live,pandas]'" in blocks[1]
+    assert "-e '.[test,live,pandas,cluster]'" in ci and "-e '.[test,live,pandas,cluster]'" in blocks[1]
 
 
 def test_the_readme_names_the_locked_versions() -> None:
