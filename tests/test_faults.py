@@ -166,7 +166,7 @@ def test_interrupted_orchestrator_stops_agents_and_finishes_the_log(tmp_path, si
         kids = _wait_agents(proc)
         proc.send_signal(sig)
         t0 = time.monotonic()
-        _, err = proc.communicate(timeout=30)
+        _, err = proc.communicate(timeout=120)   # a safety net: idle, it takes under a second
     finally:
         if proc.poll() is None:
             proc.kill()

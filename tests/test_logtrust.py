@@ -408,15 +408,27 @@ def test_recorder_flushes_within_a_second(tmp_path):
 def test_an_interrupt_while_recording_leaves_an_intact_log(tmp_path):
     """KeyboardInterrupt lands wherever the main thread is; the writer thread is never stopped
     in the middle of a chunk, so the finished log reads back whole (all records put before it)."""
+    import signal
+
+    # interrupt_main does nothing unless SIGINT has Python's own handler: make sure it has
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     path = tmp_path / "interrupted.mcap"
     rec = Recorder(path, 8, {"run": {"rule": "et", "conditions": ["13", "14"]}})
     k = 0
-    with pytest.raises(KeyboardInterrupt):
-        while k < 10_000_000:
-            rec.message(MessageRecord(k, 1 + k % 8, 1 + (k + 1) % 8, "publication", 45))
-            k += 1
-            if k == 20_000:     # armed by the count, not the clock: a loaded machine is slower
-                threading.Timer(0.05, _thread.interrupt_main).start()
+    timer = None
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            while k < 10_000_000:
+                rec.message(MessageRecord(k, 1 + k % 8, 1 + (k + 1) % 8, "publication", 45))
+                k += 1
+                if k == 20_000:     # armed by the count, not the clock: a loaded machine is slower
+                    timer = threading.Timer(0.05, _thread.interrupt_main)
+                    timer.start()
+    finally:
+        if timer is not None:
+            timer.cancel()
+            timer.join()
+        signal.signal(signal.SIGINT, previous)
     rec.finish()
     n = sum(1 for _ in open_log(path).checked_records())
     assert n in (k, k + 1) and n > 10_000   # the one interrupted may have gone in whole

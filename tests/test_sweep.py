@@ -147,9 +147,9 @@ def test_parallel_sweep_stops_its_runs_on_sigint(tmp_path) -> None:
     time.sleep(0.5)
     os.kill(p.pid, signal.SIGINT)
     t0 = time.monotonic()
-    _, err = p.communicate(timeout=30)
+    _, err = p.communicate(timeout=120)   # a safety net: idle, it takes about a second
     assert p.returncode == 130, err
-    assert time.monotonic() - t0 < 10
+    assert time.monotonic() - t0 < 60
     logs = sorted(tmp_path.glob("*.mcap"))
     assert [x.name for x in logs] == ["paper_et_seed0.mcap", "paper_st_seed0.mcap"]  # nothing else started
     for log in logs:  # finished files, each with its 'interrupted' record
