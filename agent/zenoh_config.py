@@ -1,11 +1,12 @@
-"""Zenoh configurations from ``broker_config/*.json5``; only the endpoint is filled in at run time."""
+"""Zenoh configurations from ``broker_config/*.json5``; the endpoint, the credentials
+(`agent.credentials`) and the certificates (`agent.tls`) are filled in at run time."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from . import credentials
+from . import credentials, tls
 from .errors import AgentError
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "broker_config"
@@ -25,4 +26,5 @@ def load(name: str, *, listen: str | None = None, connect: str | None = None):
     if connect is not None:
         conf.insert_json5("connect/endpoints", json.dumps([connect]))
     credentials.apply(conf)  # user/password of $FORMATION_COSIM_ZENOH_* (agent/credentials.py)
+    tls.apply(conf)          # certificates of $FORMATION_COSIM_ZENOH_CERTS / _CERT_NAME (agent/tls.py)
     return conf

@@ -102,10 +102,10 @@ def check_endpoint(endpoint: str, option: str = "--connect") -> str:
 
 
 def tcp_reachable(endpoint: str, timeout: float = 1.0) -> bool | None:
-    """Whether a TCP connection to a ``tcp/ADDR:PORT`` endpoint is accepted now (None: not a TCP
-    endpoint). Tells a router that refuses a session (credentials) from no router at all."""
+    """Whether a TCP connection to a ``tcp/ADDR:PORT`` or ``tls/ADDR:PORT`` endpoint is accepted
+    now (None: neither). Tells a router that refuses a session (credentials) from no router at all."""
     m = _ENDPOINT.match(endpoint)
-    if m is None or m["proto"] != "tcp":
+    if m is None or m["proto"] not in ("tcp", "tls"):   # TLS: over TCP (agent.tls)
         return None
     host = m["host"].strip("[]")
     try:
@@ -121,10 +121,15 @@ def _zenoh_reason(exc: BaseException) -> str:
     return text.split("  at /", 1)[0].split(" at /root/", 1)[0].strip()
 
 
-def refusal_hint(environ: dict[str, str] | None = None) -> str:
-    """Why a router that accepts TCP connections may refuse a session: the credentials."""
-    from agent import credentials
+def refusal_hint(environ: dict[str, str] | None = None, endpoint: str | None = None) -> str:
+    """Why a router that accepts TCP connections may refuse a session: the TLS certificates
+    (`agent.tls.refusal`, when ``endpoint`` is given), else the credentials."""
+    from agent import credentials, tls
 
+    if endpoint is not None:
+        why = tls.refusal(endpoint, environ)
+        if why is not None:
+            return why
     try:
         source = credentials.configured(environ)
     except credentials.CredentialsError as exc:
@@ -142,7 +147,7 @@ def open_client(endpoint: str, start_timeout: float, environ: dict[str, str] | N
     (authentication) fails at once, with the reason. Returns None if ``cancelled()`` turns true."""
     import zenoh
 
-    from agent import credentials, zenoh_config
+    from agent import credentials, tls, zenoh_config
 
     deadline = time.monotonic() + start_timeout
     said = False
@@ -151,6 +156,7 @@ def open_client(endpoint: str, start_timeout: float, environ: dict[str, str] | N
         conf = zenoh_config.load("agent", connect=endpoint)   # this process's credentials
         if environ is not None:
             credentials.apply(conf, environ)                    # or those given for the host
+            tls.apply(conf, environ)                            # and their certificates
         try:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
@@ -161,7 +167,7 @@ def open_client(endpoint: str, start_timeout: float, environ: dict[str, str] | N
             refusals += 1
             if refusals >= 2:
                 raise HostError(f"the router at {endpoint} refused this host's Zenoh session "
-                               f"({refusal_hint(environ)})")
+                               f"({refusal_hint(environ, endpoint)})")
             time.sleep(0.2)
             continue
         if time.monotonic() > deadline:

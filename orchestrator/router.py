@@ -6,7 +6,9 @@ configuration is ``broker_config/standalone_router.json5`` (listens on tcp/127.0
 ``listen`` replaces its endpoints, e.g. with an address the other hosts reach. With credentials
 (``agent.credentials``: a file only its owner can read, or the environment), the router admits
 only the clients that present a user and password of its dictionary; the others are refused at
-connect.
+connect. With certificates (``agent.tls``: ``--certs DIR --cert-name NAME``), it listens on ``tls/``
+endpoints only and admits only clients presenting a certificate of its CA (mutual TLS): a plain
+TCP client, or one with another CA's certificate or none, is refused at connect. Both may be on.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import json
 import logging
 from pathlib import Path
 
-from agent import credentials
+from agent import credentials, tls
 from agent.zenoh_config import CONFIG_DIR
 
 from .errors import RunError, ScenarioError
@@ -59,9 +61,26 @@ def _reason(exc: BaseException) -> str:
     return text.split("  at /", 1)[0].split(" at /root/", 1)[0].strip()
 
 
+def _check_tls(conf, files) -> None:
+    """Every listen endpoint ``tls/`` when the router has certificates, none without (Zenoh would
+    fail to open, or listen in the clear beside TLS)."""
+    endpoints = json.loads(conf.get_json("listen/endpoints"))
+    has_cert = files is not None or json.loads(conf.get_json("transport/link/tls/listen_certificate"))
+    plain = [e for e in endpoints if not e.startswith("tls/")]
+    if files is not None and plain:
+        raise ScenarioError([("--listen", ", ".join(plain), f"expected tls/ endpoints only with "
+                              f"--certs (e.g. --listen tls/{plain[0].split('/', 1)[-1]}): a "
+                              f"TLS router does not listen in the clear")], "command line")
+    if not has_cert and any(e.startswith("tls/") for e in endpoints):
+        raise ScenarioError([("--listen", ", ".join(endpoints), "a TLS endpoint needs the "
+                              "router's certificate: --certs DIR (python -m orchestrator certs "
+                              "DIR --names router,...)")], "command line")
+
+
 class Router:
     """An open standalone router (a context manager). ``endpoints``: where it listens;
-    ``auth``: where its user dictionary comes from, or None (no authentication)."""
+    ``auth``: where its user dictionary comes from, or None (no authentication); ``tls``: the
+    certificate files (`agent.tls.Files`) of its TLS links, or None."""
 
     def __init__(self, config: str | Path | None = None, listen: str | None = None) -> None:
         import zenoh
@@ -71,6 +90,11 @@ class Router:
             self.auth = credentials.apply(conf)
         except credentials.CredentialsError as exc:
             raise ScenarioError([("credentials", None, str(exc))], "command line") from None
+        try:
+            self.tls = tls.apply(conf)
+        except tls.TLSError as exc:
+            raise ScenarioError([("--certs", None, str(exc))], "command line") from None
+        _check_tls(conf, self.tls)
         self.endpoints: list[str] = json.loads(conf.get_json("listen/endpoints"))
         try:
             self.session = zenoh.open(conf)

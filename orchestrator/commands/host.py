@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+from . import tls_options
+
 EXAMPLES = """examples:
   python -m orchestrator host --connect tcp/192.168.1.10:7447 --run demo1 --agents 3,4,7
   python -m orchestrator host --connect tcp/192.168.1.10:7447 --run demo1 --agents 1-4 --credentials ~/.fcs-users
       # the orchestrator's side: python -m orchestrator run --launch none --listen tcp/192.168.1.10:7447 --run-id demo1
+  python -m orchestrator host --connect tls/192.168.1.10:7447 --certs pki --cert-name host1 --run demo1 --agents 1-4
+      # TLS with client certificates: pki/ca.pem, pki/host1.pem, pki/host1-key.pem (python -m orchestrator certs)
 """
 
 
@@ -34,6 +38,7 @@ def add_parser(sub) -> None:
                    help="Zenoh user and password, one line user:password in a file only you can "
                         "read (chmod 600); or set FORMATION_COSIM_ZENOH_USER and "
                         "FORMATION_COSIM_ZENOH_PASSWORD. Never on the command line")
+    tls_options.add_arguments(h, None)
     h.add_argument("--name", default=None, help="this host's name in messages (default: hostname-pid)")
 
 
@@ -67,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
         opt = "--credentials" if args.credentials is not None else (
             credentials.ENV_FILE if env.get(credentials.ENV_FILE) else credentials.ENV_USER)
         raise ScenarioError([(opt, None, str(exc))], "command line") from None
+    # the certificates' paths reach this command's session and its agents by ``env``
+    ident = tls_options.use(args, env)
+    tls_options.check_endpoints(ident, [("--connect", args.connect)])
     host = hosts.Host(args.connect, args.run, agents, timeout=args.timeout,
                       start_timeout=args.start_timeout, name=args.name, env=env)
     previous = {}

@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import argparse
 
+from . import tls_options
+
 EXAMPLES = """examples:
   python -m orchestrator router                                   # tcp/127.0.0.1:7447 (this host only)
   python -m orchestrator router --listen tcp/192.168.1.10:7447 --credentials ~/.fcs-users
       # then: python -m orchestrator run --connect tcp/192.168.1.10:7447 --launch none --run-id demo1
       # and on each host: python -m orchestrator host --connect tcp/192.168.1.10:7447 --run demo1 --agents 1-4
+  python -m orchestrator certs pki --names router,host1,host2,orchestrator --hosts 192.168.1.10
+  python -m orchestrator router --listen tls/192.168.1.10:7447 --certs pki      # TLS only (pki/router.pem)
+      # then: python -m orchestrator run --connect tls/192.168.1.10:7447 --certs pki --launch none --run-id demo1
+      # and: python -m orchestrator host --connect tls/192.168.1.10:7447 --certs pki --cert-name host1 --run demo1 --agents 1-4
 """
 
 
@@ -27,6 +33,7 @@ def add_parser(sub) -> None:
                    help="admit only the users of this file (user:password lines, readable only by "
                         "you: chmod 600); also FORMATION_COSIM_ZENOH_CREDENTIALS, or one user from "
                         "FORMATION_COSIM_ZENOH_USER / _PASSWORD")
+    tls_options.add_arguments(r, "router")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
             os.environ[credentials.ENV_FILE] = str(credentials.check_private(args.credentials))
         except credentials.CredentialsError as exc:
             raise ScenarioError([("--credentials", None, str(exc))], "command line") from None
+    tls_options.use(args, default_name="router")   # checked, then in os.environ for the Router
     stop = threading.Event()
     got: list[int] = []
 
@@ -64,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
         with Router(args.config, args.listen) as router:
             auth = (f"user/password authentication on (users of {router.auth})" if router.auth
                     else "no authentication")
+            if router.tls is not None:
+                auth += (f"; TLS with client certificates of the CA {router.tls.ca} (as "
+                         f"{router.tls.name}: {router.tls.cert})")
             log.info(f"Zenoh router listening on {', '.join(router.endpoints)}; {auth}; "
                      f"SIGINT or SIGTERM stops it")
             while not stop.wait(0.5):

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from ..errors import ScenarioError
+from . import tls_options
 
 EXAMPLES = """examples:
   python -m orchestrator run                         # paper scenario, ST and ET, over Zenoh
@@ -20,6 +21,9 @@ EXAMPLES = """examples:
       # then on each host: python -m agent --connect tcp/<this host>:7447 --run demo1 --id I
       # or a host's agents at once: python -m orchestrator host --connect tcp/<this host>:7447 --run demo1 --agents 1-4
   python -m orchestrator run --rule st --launch none --listen tcp/192.168.1.10:7447 --run-id demo1 --credentials ~/.fcs-users
+  python -m orchestrator run --rule st --launch none --connect tls/192.168.1.10:7447 --certs pki --run-id demo1
+      # TLS with client certificates (python -m orchestrator certs pki --names router,host1,orchestrator
+      # --hosts 192.168.1.10; this run presents pki/orchestrator.pem); hosts: host ... --certs pki --cert-name host1
   python -m orchestrator run --rule st --transport inprocess --live --live-wait 120 --pace 0.1
       # then in Foxglove or Lichtblick: Open connection, Foxglove WebSocket, ws://127.0.0.1:8765
 """
@@ -70,6 +74,7 @@ def add_parser(sub) -> None:
                         "users; with --connect this run logs in with its one line. Agents it starts "
                         "get it too. Also FORMATION_COSIM_ZENOH_CREDENTIALS, or "
                         "FORMATION_COSIM_ZENOH_USER / _PASSWORD")
+    tls_options.add_arguments(r, "orchestrator")
     r.add_argument("--run-id", default=None, dest="run_id",
                    help="run id (default: 8 random hex digits); agents started by hand need it. "
                         "It is in every payload: ids of another length change message sizes")
@@ -205,6 +210,19 @@ def _use_credentials(path: str | None, client: bool) -> None:
         raise ScenarioError([(opt, None, str(exc))], "command line") from None
 
 
+def _use_certs(args: argparse.Namespace) -> None:
+    """``--certs DIR --cert-name NAME`` (default orchestrator) for this process and the agents it
+    starts (by the environment): checked, bad input (exit 2) otherwise; with them, the run's
+    links are TLS: ``--listen`` or ``--connect`` a ``tls/`` endpoint."""
+    ident = tls_options.use(args, default_name="orchestrator")
+    where = [("--connect", getattr(args, "connect", None)), ("--listen", getattr(args, "listen", None))]
+    tls_options.check_endpoints(ident, where)
+    if ident is not None and all(ep is None for _, ep in where):
+        raise ScenarioError([("--certs", None, "expected --listen tls/ADDR:PORT or --connect "
+                              "tls/ADDR:PORT with it: a run on this host alone has no TLS link")],
+                            "command line")
+
+
 def run(args: argparse.Namespace) -> int:
     from agent.rules import RuleError, get_rule
 
@@ -221,6 +239,7 @@ def run(args: argparse.Namespace) -> int:
     if args.transport == "zenoh":
         _use_credentials(getattr(args, "credentials", None),
                          client=args.connect is not None or args.launch != "none")
+        _use_certs(args)
     out = output_dir(args.out, "--out", "the MCAP logs")
     overrides = {k: getattr(args, k) for k in ("seed", "horizon", "monitor_period", "rule")
                  if getattr(args, k) is not None}

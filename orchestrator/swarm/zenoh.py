@@ -102,7 +102,7 @@ class ZenohSwarm(Swarm):
             try:
                 self.session = zenoh.open(conf)
             except zenoh.ZError as exc:
-                hint = (hosts.refusal_hint() if hosts.tcp_reachable(self.connect) else
+                hint = (hosts.refusal_hint(endpoint=self.connect) if hosts.tcp_reachable(self.connect) else
                         "is a router listening there?")  # listening, yet refused: credentials
                 raise RunError(f"cannot connect to the Zenoh router at {self.connect}: "
                                f"{_zenoh_reason(exc)} ({hint})") from None
