@@ -207,12 +207,6 @@ def refusal(endpoint: str, environ: Mapping[str, str] | None = None) -> str | No
                 f"by the router's CA (check --certs)")
     if kind == "no-tls":
         return f"it does not speak TLS at {host}:{port}: connect to tcp/{host}:{port} instead"
-    from . import credentials
-
-    try:
-        if credentials.configured(environ) is not None:
-            return None                 # TLS went through: the user and password, then
-    except credentials.CredentialsError:
-        return None
-    return ("it refused the session or did not answer: check --certs (and --credentials, if it "
-            "requires a user and password)")
+    if kind == "accepted":
+        return None                     # TLS went through: the user and password, then
+    return f"it refused the session or did not answer ({said}): check --certs"
