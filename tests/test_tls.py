@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -261,11 +262,11 @@ def _expired(d: Path, name: str) -> None:
     (d / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
 
 
-@pytest.mark.parametrize("case", ["missing", "expired", "other-ca", "readable-key"])
+@pytest.mark.parametrize("case", ["missing", "expired", "other-ca", "readable-key", "other-key"])
 @pytest.mark.parametrize("command", ["host", "run", "router"])
 def test_an_unusable_certificate_directory_is_one_line_exit_2(tmp_path, case, command) -> None:
-    """``--certs DIR`` naming a directory whose certificate is missing, expired, of another CA
-    or whose key others may read: one line naming the file and what was expected, exit 2, before
+    """``--certs DIR`` naming a directory whose certificate is missing, expired, of another CA,
+    whose key others may read or is another certificate's: one line naming the file and what was expected, exit 2, before
     anything connects or listens."""
     good, other = pki(tmp_path)
     name = {"host": "host1", "run": "orchestrator", "router": "router"}[command]
@@ -279,9 +280,12 @@ def test_an_unusable_certificate_directory_is_one_line_exit_2(tmp_path, case, co
         make_pki(other, [name], force=True)
         shutil.copy(other / f"{name}.pem", good / f"{name}.pem")
         want = "not signed by the CA of"
-    else:
+    elif case == "readable-key":
         (good / f"{name}-key.pem").chmod(0o644)
-        want = f"expected a private key readable only by you: chmod 600"
+        want = "expected a private key readable only by you: chmod 600"
+    else:
+        shutil.copy2(good / "host3-key.pem", good / f"{name}-key.pem")
+        want = f"{name}-key.pem: not the key of {good.resolve() / name}.pem"
     endpoint = "tls/127.0.0.1:9"
     argv = {"host": ["host", "--connect", endpoint, "--run", "x", "--agents", "1", "--cert-name", name],
             "run": ["run", "--rule", "st", "--launch", "none", "--listen", endpoint],
@@ -312,3 +316,31 @@ def test_tls_flags_and_endpoints_must_agree(tmp_path, argv, want) -> None:
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and want in r.stderr, r.stderr
+
+
+def test_run_connect_refused_names_the_certificate(tmp_path) -> None:
+    """``run --connect tls/...`` with another CA's certificates: exit 1, one line naming the
+    router's certificate as not of that CA (the TLS router in this process, on the loopback)."""
+    from orchestrator.launcher import free_port
+    from orchestrator.router import Router
+
+    good, other = pki(tmp_path)
+    make_pki(other, ["orchestrator"])
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    env = {k: v for k, v in os.environ.items() if k not in (tls.ENV_CERTS, tls.ENV_CERT_NAME)}
+    os.environ.update({tls.ENV_CERTS: str(good), tls.ENV_CERT_NAME: "router"})
+    try:
+        with Router(listen=endpoint):
+            r = subprocess.run([sys.executable, "-m", "orchestrator", "run", "--rule", "st",
+                                "--launch", "none", "--connect", endpoint, "--certs", str(other),
+                                "--out", str(tmp_path), "--start-timeout", "5"], cwd=ROOT, env=env,
+                               capture_output=True, text=True, timeout=60)
+    finally:
+        for k in (tls.ENV_CERTS, tls.ENV_CERT_NAME):
+            os.environ.pop(k, None)
+    assert r.returncode == 1, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert f"cannot connect to the Zenoh router at {endpoint}" in r.stderr
+    assert f"not signed by the CA of {other.resolve() / 'ca.pem'}" in r.stderr, r.stderr
+    log = tmp_path / "paper_st_seed0.mcap"            # the run's log says it did not complete
+    assert logread.metadata(log)["run_info"]["completed"] is False

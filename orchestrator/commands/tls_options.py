@@ -63,11 +63,33 @@ def use(args: argparse.Namespace, environ: MutableMapping[str, str] | None = Non
                                 "command line")
     try:
         ident = identity(os.path.expanduser(certs), name)
+        _check_pair(ident)
     except CertError as exc:
         raise ScenarioError([(opt_dir, None, str(exc))], "command line") from None
     env[tls.ENV_CERTS] = str(ident.ca.parent.resolve())
     env[tls.ENV_CERT_NAME] = ident.name
     return ident
+
+
+def _check_pair(ident) -> None:
+    """The key is the certificate's (a key of another certificate is only noticed by the peer,
+    as a failed handshake)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    from ..certs import CertError
+
+    try:
+        key = serialization.load_pem_private_key(ident.key.read_bytes(), password=None)
+    except (ValueError, TypeError) as exc:
+        raise CertError(f"{ident.key}: not an unencrypted PEM private key ({exc}); expected the "
+                        f"key written with {ident.cert.name}") from None
+    cert = x509.load_pem_x509_certificate(ident.cert.read_bytes())
+    raw = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
+    if key.public_key().public_bytes(*raw) != cert.public_key().public_bytes(*raw):
+        raise CertError(f"{ident.key}: not the key of {ident.cert}; expected the pair made together "
+                        f"(make them again: python -m orchestrator certs {ident.ca.parent} --names "
+                        f"{ident.name} --force)")
 
 
 def check_endpoints(ident, endpoints: Iterable[tuple[str, str | None]]) -> None:
