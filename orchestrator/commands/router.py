@@ -22,7 +22,9 @@ def add_parser(sub) -> None:
     r = sub.add_parser("router", help="run a standalone Zenoh router that a run's hosts join",
                        description="Open a Zenoh router (mode router, from a JSON5 configuration) "
                                    "and keep it until SIGINT or SIGTERM (exit 0). Orchestrator "
-                                   "(run --connect) and hosts (host --connect) all join it.",
+                                   "(run --connect) and hosts (host --connect) all join it. With "
+                                   "--certs it listens on tls/ endpoints only and admits only "
+                                   "clients with a certificate of the same CA (mutual TLS).",
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("--listen", default=None,
                    help="endpoint to listen on, replacing the configuration's (whose default is "

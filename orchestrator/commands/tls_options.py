@@ -46,7 +46,7 @@ def use(args: argparse.Namespace, environ: MutableMapping[str, str] | None = Non
                               "of the certificate)")], "command line")
     if certs is not None:
         opt_dir, opt_name = "--certs", "--cert-name"
-        name = name or default_name or env.get(tls.ENV_CERT_NAME)
+        name = name or env.get(tls.ENV_CERT_NAME) or default_name
         if not name:
             raise ScenarioError([("--cert-name", None, f"expected the name of this host's "
                                   f"certificate in {certs} (NAME.pem, NAME-key.pem) with --certs")],
