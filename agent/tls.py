@@ -199,9 +199,9 @@ def refusal(endpoint: str, environ: Mapping[str, str] | None = None) -> str | No
         return (f"its certificate is not made for {host} ({detail.rstrip('.')}); expected the "
                 f"router's certificate made with certs --hosts {host}")
     if kind == "server-cert":
-        return (f"its certificate is not signed by the CA of {f.ca} ({detail}): this host's "
-                f"certificates are of another CA than the router's; expected those of the "
-                f"directory the router's were made in (check --certs)")
+        return (f"its certificate is not signed by the CA of {f.ca} ({detail}): the "
+                f"certificates of {f.directory} are of another CA than the router's; expected "
+                f"those of the directory the router's were made in (check --certs)")
     if kind == "client-cert":
         return (f"it refused the certificate {f.cert} ({detail}); expected a certificate signed "
                 f"by the router's CA (check --certs)")
