@@ -129,7 +129,8 @@ def test_cli_sweep_refuses_unknown_rules_and_params(tmp_path, capsys) -> None:
 
 def test_parallel_sweep_stops_its_runs_on_sigint(tmp_path) -> None:
     """SIGINT to a --jobs 2 sweep (to it alone, not its group): the runs in flight finish their
-    logs as interrupted, no further run starts, everything is gone at once, exit 130."""
+    logs as interrupted, kept beside the cells' paths (``.interrupted.mcap``; nothing at a cell's
+    path, no ``.partial`` left), no further run starts, everything is gone at once, exit 130."""
     import os
     import signal
     import subprocess
@@ -142,7 +143,7 @@ def test_parallel_sweep_stops_its_runs_on_sigint(tmp_path) -> None:
                           "--horizon", "1.0", "--out", str(tmp_path), "--no-progress", "--jobs", "2"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while len(list(tmp_path.glob("*.mcap"))) < 2 and time.monotonic() < deadline:
+    while len(list(tmp_path.glob("*.partial"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)  # both workers have opened their logs
     time.sleep(0.5)
     os.kill(p.pid, signal.SIGINT)
@@ -150,8 +151,11 @@ def test_parallel_sweep_stops_its_runs_on_sigint(tmp_path) -> None:
     _, err = p.communicate(timeout=30)
     assert p.returncode == 130, err
     assert time.monotonic() - t0 < 10
-    logs = sorted(tmp_path.glob("*.mcap"))
-    assert [x.name for x in logs] == ["paper_et_seed0.mcap", "paper_st_seed0.mcap"]  # nothing else started
-    for log in logs:  # finished files, each with its 'interrupted' record
+    left = sorted(x.name for x in tmp_path.iterdir())
+    # nothing else started, and no log looks finished at a cell's path
+    assert left == ["paper_et_seed0.interrupted.mcap", "paper_st_seed0.interrupted.mcap"]
+    for name in left:  # finished files, each with its 'interrupted' record
+        log = tmp_path / name
+        assert logread.has_summary(log)
         errors = [r for t, _, r in logread.iter_records(log) if t == "/run/error"]
         assert [e["message"] for e in errors] == ["interrupted"], log

@@ -1,32 +1,68 @@
-"""Running the cells of a sweep: one after the other, or in a local pool of forked processes.
+"""Running the cells of a sweep here: `LocalPool`, one by one or in a pool of forked processes.
 
-A parallel sweep forks one worker per cell, up to ``jobs`` at a time, from this process: the
-worker inherits the planned cells (scenarios hold compiled expressions, which do not pickle) and
-the imports already made, so it starts at once; it sends back its row, or what went wrong as
-text, through a pipe. The rows come back in cell order whatever order the runs finish in.
+`LocalPool` keeps the `orchestrator.sweep.executor.Executor` contract: it yields one `Outcome`
+per cell as the runs finish. With ``jobs`` > 1 it forks one worker per cell, up to ``jobs`` at a
+time, from this process: the worker inherits the planned cells (scenarios hold compiled
+expressions, which do not pickle) and the imports already made, so it starts at once; it sends
+back its row, or what went wrong as text, through a pipe.
+
+A cell's log is written as ``<log>.partial`` and renamed to the cell's path only when its run
+has finished and its row is read: a log at a cell's path is always a finished run. A run that
+fails, or is interrupted, keeps its log (finished, with its error record) as
+``<stem>.failed.mcap`` or ``<stem>.interrupted.mcap`` beside it, for `count` and `replay`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
+import os
 import time
+from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
+from .executor import Outcome
 from .plan import Cell
 from .results import SweepRow, violations_13
 
 
+def partial_path(path: Path) -> Path:
+    """Where a cell's log is written while its run is under way: ``<log>.partial``."""
+    return path.with_name(path.name + ".partial")
+
+
+def failed_path(path: Path, interrupted: bool = False) -> Path:
+    """Where the log of a failed (``<stem>.failed.mcap``) or interrupted
+    (``<stem>.interrupted.mcap``) run is kept."""
+    return path.with_name(f"{path.stem}.{'interrupted' if interrupted else 'failed'}{path.suffix}")
+
+
 def run_cell(cell: Cell) -> SweepRow:
-    """Run one cell in-process (or over Zenoh, as its transport says) and read its row back."""
+    """Run one cell in-process (or over Zenoh, as its transport says) and read its row back.
+
+    The log is written at `partial_path` and renamed to ``cell.path`` once the row is read; a
+    log already at ``cell.path`` (an earlier sweep's, replaced) is removed first. A run that
+    raises leaves its log at `failed_path` and nothing at ``cell.path``."""
     from .. import simulation
 
+    path = Path(cell.path)
+    tmp = partial_path(path)
+    for stale in (path, failed_path(path), failed_path(path, True)):
+        stale.unlink(missing_ok=True)
     t0 = time.perf_counter()
-    swarm = simulation.make_swarm(cell.transport, cell.scenario.n_agents)
-    res = simulation.run(cell.scenario, cell.design, cell.rule, swarm,
-                         simulation.RunOptions(path=cell.path, progress=False))
-    wall = time.perf_counter() - t0
-    counted = violations_13(cell.path, float(cell.design.mu_e), cell.scenario.n_agents)
-    return SweepRow.of_run(cell.rule, cell.seed, cell.params, cell.path, res, wall, counted)
+    try:
+        swarm = simulation.make_swarm(cell.transport, cell.scenario.n_agents)
+        res = simulation.run(cell.scenario, cell.design, cell.rule, swarm,
+                             simulation.RunOptions(path=tmp, progress=False))
+        wall = time.perf_counter() - t0
+        counted = violations_13(tmp, float(cell.design.mu_e), cell.scenario.n_agents)
+        row = SweepRow.of_run(cell.rule, cell.seed, cell.params, tmp, res, wall, counted)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        if tmp.exists():
+            os.replace(tmp, failed_path(path, not isinstance(exc, Exception)))
+        raise
+    return dataclasses.replace(row, log=str(path))
 
 
 def fork_available() -> bool:
@@ -34,22 +70,11 @@ def fork_available() -> bool:
     return "fork" in multiprocessing.get_all_start_methods()
 
 
-def run_cells(cells: Sequence[Cell], jobs: int,
-              on_start: Callable[[Cell], None] | None = None) -> Iterator[SweepRow]:
-    """The rows of ``cells`` in cell order: with ``jobs`` = 1 one after the other in this process
-    (``on_start`` told of each before it runs), else by `run_parallel`. Close the iterator to
-    stop early."""
-    if jobs > 1:
-        return run_parallel(list(cells), jobs)
-    return _one_by_one(cells, on_start)
-
-
-def _one_by_one(cells: Sequence[Cell], on_start: Callable[[Cell], None] | None) -> Iterator[SweepRow]:
-    """The rows of ``cells``, each run here when the caller asks for it."""
-    for cell in cells:
-        if on_start is not None:
-            on_start(cell)
-        yield run_cell(cell)
+def describe_failure(exc: BaseException) -> str:
+    """What went wrong in a run, as one line: ``RunError: ...`` (``interrupted`` for Ctrl-C)."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted"
+    return f"{type(exc).__name__}: {exc}"
 
 
 #: The cells of the parallel sweep being run: set before the workers fork, read by them by index.
@@ -66,71 +91,92 @@ def send_row(cell: Cell, conn: Any) -> None:
     as text) over ``conn``, then close it: what every sweep's worker does."""
     try:
         conn.send(("row", run_cell(cell)))
-    except KeyboardInterrupt:
-        conn.send(("error", "interrupted"))
     except BaseException as exc:  # noqa: BLE001 - reported by the parent
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        conn.send(("error", describe_failure(exc)))
     finally:
         conn.close()
 
 
-def run_parallel(cells: list[Cell], jobs: int) -> Iterator[SweepRow]:
-    """The rows of ``cells`` in cell order, computed by up to ``jobs`` forked workers at a time
-    (one process per run; no Zenoh session or other thread is open here when they fork). When
-    the caller stops early (an error, Ctrl-C), the runs in flight get SIGINT, finish their logs
-    as interrupted, and are waited for; no further run starts.
+class LocalPool:
+    """The `Executor` of this machine: ``jobs`` = 1 runs the cells one after the other in this
+    process; more forks up to ``jobs`` workers at a time (one process per run; no Zenoh session
+    or other thread may be open here when they fork).
 
-    Raises `RunError` naming the cell (rule, seed, parameters, log) whose run failed.
-    """
-    import os
-    import signal
-    from multiprocessing.connection import wait
+    Closing the iterator early (an error, Ctrl-C) sends SIGINT to the runs in flight, which
+    finish their logs as interrupted (at `failed_path`), and waits for them; no further run
+    starts. A run that raises an ``Exception`` is an `Outcome` with its ``error``; Ctrl-C in
+    the one-by-one path propagates (after the run's log is finished)."""
 
-    from ..errors import RunError
+    def __init__(self, jobs: int = 1) -> None:
+        self.jobs = max(1, int(jobs))
+        self.name = "this process" if self.jobs == 1 else f"a local pool of {self.jobs}"
 
-    global _CELLS
-    _CELLS = cells
-    ctx = multiprocessing.get_context("fork")
-    running: dict[int, tuple[Any, Any]] = {}
-    done: dict[int, tuple[str, Any]] = {}
-    started = emitted = 0
-    try:
-        while emitted < len(cells):
-            while started < len(cells) and len(running) < jobs:
-                recv, send = ctx.Pipe(duplex=False)
-                proc = ctx.Process(target=_worker, args=(started, send), daemon=True)
-                proc.start()
-                send.close()
-                running[started] = (proc, recv)
-                started += 1
-            ready = wait([recv for _, recv in running.values()])
-            for k, (proc, recv) in list(running.items()):
-                if recv not in ready:
-                    continue
-                try:
-                    done[k] = recv.recv()
-                except EOFError:
-                    proc.join()
-                    done[k] = ("error", f"its worker process ended with exit code {proc.exitcode}")
-                proc.join()
-                recv.close()
-                del running[k]
-            while emitted in done:
-                kind, value = done.pop(emitted)
-                c = cells[emitted]
-                if kind != "row":
-                    raise RunError(f"run {c.rule}, seed {c.seed}{c.shown_params} ({c.path}): {value}")
-                yield value
-                emitted += 1
-    finally:
-        for proc, _ in running.values():
+    def run(self, cells: Sequence[Cell],
+            on_start: Callable[[int], None] | None = None) -> Iterator[Outcome]:
+        """One `Outcome` per cell, in the order the runs finish."""
+        if self.jobs > 1 and len(cells) > 1:
+            return self._parallel(list(cells), on_start)
+        return self._one_by_one(cells, on_start)
+
+    @staticmethod
+    def _one_by_one(cells: Sequence[Cell],
+                    on_start: Callable[[int], None] | None) -> Iterator[Outcome]:
+        for k, cell in enumerate(cells):
+            if on_start is not None:
+                on_start(k)
             try:
-                os.kill(proc.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-        for proc, recv in running.values():
-            proc.join(10.0)
-            if proc.is_alive():
-                proc.kill()
-                proc.join()
-            recv.close()
+                row = run_cell(cell)
+            except Exception as exc:  # noqa: BLE001 - the study decides what a failure does
+                yield Outcome(k, error=describe_failure(exc))
+                continue
+            yield Outcome(k, row=row)
+
+    def _parallel(self, cells: list[Cell],
+                  on_start: Callable[[int], None] | None) -> Iterator[Outcome]:
+        import signal
+        from multiprocessing.connection import wait
+
+        global _CELLS
+        _CELLS = cells
+        ctx = multiprocessing.get_context("fork")
+        running: dict[int, tuple[Any, Any]] = {}
+        started = finished = 0
+        try:
+            while finished < len(cells):
+                while started < len(cells) and len(running) < self.jobs:
+                    recv, send = ctx.Pipe(duplex=False)
+                    proc = ctx.Process(target=_worker, args=(started, send), daemon=True)
+                    proc.start()
+                    send.close()
+                    running[started] = (proc, recv)
+                    if on_start is not None:
+                        on_start(started)
+                    started += 1
+                ready = wait([recv for _, recv in running.values()])
+                for k, (proc, recv) in sorted(running.items()):
+                    if recv not in ready:
+                        continue
+                    try:
+                        kind, value = recv.recv()
+                    except EOFError:
+                        proc.join()
+                        kind, value = "error", f"its worker process ended with exit code {proc.exitcode}"
+                    proc.join()
+                    recv.close()
+                    del running[k]
+                    finished += 1
+                    yield Outcome(k, row=value) if kind == "row" else Outcome(k, error=value)
+        finally:
+            for proc, _ in running.values():
+                try:
+                    os.kill(proc.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+            for k, (proc, recv) in running.items():
+                proc.join(10.0)
+                if proc.is_alive():  # killed: its log was never finished; none is left
+                    proc.kill()
+                    proc.join()
+                    partial_path(Path(cells[k].path)).unlink(missing_ok=True)
+                recv.close()
+            _CELLS = []

@@ -91,7 +91,9 @@ class SweepRow:
 
 @dataclass
 class Sweep:
-    """A sweep's rows, in run order, and what produced them."""
+    """A sweep's rows, in run order, and what produced them. In a campaign, ``skipped`` counts
+    the cells finished by an earlier run (their rows are among ``rows``) and ``failed`` names
+    each cell whose run failed this time, with what went wrong (its row is not in ``rows``)."""
 
     scenario: str
     horizon: float
@@ -100,6 +102,8 @@ class Sweep:
     seeds: list[int]
     params: dict[str, list[float]]
     rows: list[SweepRow] = field(default_factory=list)
+    skipped: int = 0
+    failed: list[tuple[str, str]] = field(default_factory=list)
 
     def combos(self) -> list[dict[str, float]]:
         """Every combination of the swept values, in the order the cells run them."""
@@ -135,9 +139,14 @@ class Sweep:
 
     def to_json(self) -> dict:
         """The sweep as one JSON object: what produced it, every run, and the sums."""
-        return {"scenario": self.scenario, "horizon": self.horizon, "transport": self.transport,
-                "rules": self.rules, "seeds": self.seeds, "params": self.params,
-                "runs": [r.to_json() for r in self.rows], "summary": self.summary()}
+        out = {"scenario": self.scenario, "horizon": self.horizon, "transport": self.transport,
+               "rules": self.rules, "seeds": self.seeds, "params": self.params,
+               "runs": [r.to_json() for r in self.rows], "summary": self.summary()}
+        if self.skipped:
+            out["skipped"] = self.skipped
+        if self.failed:
+            out["failed"] = [{"cell": c, "error": e} for c, e in self.failed]
+        return out
 
 
 def to_json_text(sw: Sweep) -> str:

@@ -1,13 +1,16 @@
-"""A study from its options to its rows: check them, plan the cells, refuse to overwrite, run."""
+"""A study from its options to its rows: check them, plan the cells, refuse to overwrite (or, in a
+campaign, skip the cells finished before), run them on an executor, record each as it ends."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Callable, Sequence
 
-from ..errors import ScenarioError
+from ..errors import RunError, ScenarioError
 from ..outpaths import output_dir, refuse_existing
-from .execute import fork_available, run_cells
+from .execute import LocalPool, fork_available
+from .executor import Executor
 from .plan import Cell, plan_cells
 from .results import Sweep, SweepRow
 
@@ -25,20 +28,36 @@ def check_rules(rules: Sequence[str]) -> None:
         raise ScenarioError([("--rules", ",".join(rules), str(exc))], "--rules") from None
 
 
+def cell_name(c: Cell) -> str:
+    """A cell as errors and reports name it: ``st, seed 0 kappa-3 (logs/...mcap)``."""
+    return f"{c.rule}, seed {c.seed}{c.shown_params} ({c.path})"
+
+
 def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
               params: dict[str, list[float]] | None = None, *, horizon: float | None = None,
               transport: str = "inprocess", out_dir: str | Path = "logs/sweep",
               progress: bool | None = None, on_row: Callable[[SweepRow], None] | None = None,
-              jobs: int = 1, overwrite: bool = True) -> Sweep:
+              jobs: int = 1, overwrite: bool = True, executor: Executor | None = None,
+              campaign: str | Path | None = None) -> Sweep:
     """Run every (parameters, seed, rule) combination of a scenario; returns the `Sweep`.
 
     Logs go to ``out_dir`` as ``<scenario>_<rule>_seed<N>[_<param>-<value>...].mcap``; with
     ``overwrite = False`` (the command line's default) a log that exists already is refused
     before any run starts (`orchestrator.outpaths.OutputPathError`), as is an ``out_dir``
-    that is a file. ``jobs`` > 1 runs that many in-process runs at once in forked worker
-    processes (one per core is what a run can use); the rows, their order and the logs are the
-    same as with ``jobs = 1``. ``progress``: None shows it on stderr (a bar on a terminal, else
-    a line per 10 % of the runs, `orchestrator.progress.Progress`), False not at all.
+    that is a file. ``executor`` runs the cells (`orchestrator.sweep.executor.Executor`; None:
+    `LocalPool` of ``jobs``: ``jobs`` > 1 runs that many in-process runs at once in forked
+    worker processes, one per core being what a run can use); the rows, their order and the
+    logs are the same whatever runs them. ``on_row`` is told of each row as its run ends
+    (in the order they end). ``progress``: None shows it on stderr (`CellProgress`: a bar on a
+    terminal, else a line per 10 % of the runs), False not at all.
+
+    Without ``campaign`` the first failed run stops the sweep (the runs in flight are
+    interrupted) with a `RunError` naming it. With ``campaign`` = DIR (`orchestrator.sweep.
+    campaign`) the logs go to DIR/logs instead of ``out_dir``, the cells DIR holds finished
+    are not run again (their rows come from DIR's table), each cell is recorded in DIR as it
+    ends, and a failed cell does not stop the others: it is in ``Sweep.failed`` and runs again
+    next time. ``Sweep.skipped`` counts the cells finished before; ``Sweep.rows`` are in cell
+    order either way.
     """
     from agent.rules import param_problems
 
@@ -56,35 +75,78 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
     if problems:
         raise ScenarioError(problems, "--rules")
     sw = Sweep(base.name, base.horizon, transport, list(rules), list(seeds), params)
-    out = output_dir(out_dir, "--out", "the MCAP logs")
+    camp = None
+    if campaign is not None:
+        from .campaign import LOGS, Campaign
+
+        out = Path(campaign) / LOGS
+    else:
+        out = output_dir(out_dir, "--out", "the MCAP logs")
     cells = plan_cells(base, rules, seeds, params, transport, out)
     jobs = min(jobs, len(cells)) if cells else 1
-    if jobs > 1 and not fork_available():
-        raise ScenarioError([("--jobs", jobs, "expected 1 on this platform (no fork)")], "--jobs")
-    refuse_existing([c.path for c in cells], overwrite,
-                    elsewhere="--out DIR for another directory")
-    output_dir(out, "--out", "the MCAP logs", create=True)
+    if executor is None:
+        if jobs > 1 and not fork_available():
+            raise ScenarioError([("--jobs", jobs, "expected 1 on this platform (no fork)")], "--jobs")
+        executor = LocalPool(jobs)
+    rows: dict[int, SweepRow] = {}
+    keys: list[str] = []
+    if campaign is not None:
+        camp = Campaign(campaign)
+        try:
+            keys = [camp.key(c) for c in cells]
+            cells = [dataclasses.replace(c, path=camp.log_path(c, k)) for c, k in zip(cells, keys)]
+            for i, k in enumerate(keys):
+                row = camp.finished_row(k)
+                if row is not None:
+                    rows[i] = row
+        except BaseException:
+            camp.close()
+            raise
+    else:
+        refuse_existing([c.path for c in cells], overwrite,
+                        elsewhere="--out DIR for another directory")
+        output_dir(out, "--out", "the MCAP logs", create=True)
+    todo = [i for i in range(len(cells)) if i not in rows]
+    sw.skipped = len(cells) - len(todo)
     bar = None
     if progress is not False:
-        from ..progress import Progress
+        from ..progress import CellProgress
 
         # no tqdm monitor thread when the workers fork from this process
-        bar = Progress(len(cells), "sweep", unit="run", monitor=jobs == 1)
+        forks = isinstance(executor, LocalPool) and executor.jobs > 1
+        bar = CellProgress(len(todo), "sweep", skipped=sw.skipped, monitor=not forks)
 
-    def show(cell: Cell) -> None:
+    def started(_k: int) -> None:
         if bar is not None:
-            bar.set_postfix_str(f"{cell.rule} seed {cell.seed}{cell.shown_params}")
+            bar.started()
 
-    rows = run_cells(cells, jobs, show)
+    outcomes = executor.run([cells[i] for i in todo], started)
     try:
-        for row in rows:
-            sw.rows.append(row)
-            if on_row is not None:
-                on_row(row)
+        for oc in outcomes:
+            i = todo[oc.index]
+            cell = cells[i]
+            if oc.error is not None:
+                if bar is not None:
+                    bar.finished(ok=False)
+                if camp is None:
+                    raise RunError(f"run {cell_name(cell)}: {oc.error}")
+                camp.record(keys[i], cell, base.horizon, base.name, error=oc.error)
+                sw.failed.append((cell_name(cell), oc.error))
+                continue
+            if camp is not None:
+                camp.record(keys[i], cell, base.horizon, base.name, row=oc.row)
+            rows[i] = oc.row
             if bar is not None:
-                bar.update(1)
+                bar.finished(ok=True)
+            if on_row is not None:
+                on_row(oc.row)
     finally:
-        rows.close()  # a parallel sweep stopped early interrupts its runs in flight
+        close = getattr(outcomes, "close", None)
+        if close is not None:
+            close()  # a sweep stopped early interrupts its runs in flight
         if bar is not None:
             bar.close()
+        if camp is not None:
+            camp.close()
+    sw.rows = [rows[i] for i in sorted(rows)]
     return sw
