@@ -6,13 +6,16 @@ From Python, two calls cover a study: `run` runs a scenario with a rule and retu
     import orchestrator
     res = orchestrator.run("paper", "st", horizon=0.05)
     log = res.load()                       # or orchestrator.load_run(res.path)
+
+`load_sweep` reads a campaign (``sweep --campaign DIR``) back as a pandas DataFrame, one row per
+finished cell.
 """
 
 # The per-process thread settings (BLAS, Zenoh runtime) live in `agent`; importing it first sets
 # them before numpy or zenoh is loaded here, and the agent processes inherit them.
 import agent as _agent  # noqa: F401
 
-__all__ = ["run", "load_run", "RunLog", "RunResult"]
+__all__ = ["run", "load_run", "load_sweep", "RunLog", "RunResult"]
 
 
 def __getattr__(name: str):
@@ -26,6 +29,10 @@ def __getattr__(name: str):
         from . import log
 
         return getattr(log, name)
+    if name == "load_sweep":
+        from .sweep.campaign import load_sweep
+
+        return load_sweep
     if name == "RunResult":
         from .result import RunResult
 

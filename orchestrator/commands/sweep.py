@@ -15,12 +15,23 @@ EXAMPLES = """examples:
       --param network.loss=0,0.05,0.2 --seeds 0-4 --jobs 0 -o network.png
   python -m orchestrator sweep --rules st,et --seeds 0-4 --jobs 0 --find-boundary network.delay
   python -m orchestrator sweep --rules st --find-boundary network.loss --param network.delay=1e-3,5e-3
+  python -m orchestrator sweep --rules st,et --seeds 0-9 --jobs 0 --campaign campaigns/seeds
+      # Ctrl-C, then the same command again: only the cells not finished yet run
+  python -m orchestrator sweep --rules st,et --seeds 0-19 --jobs 0 --campaign campaigns/seeds
+      # ten more seeds: the first ten are skipped
+  python -c "from orchestrator import load_sweep; print(load_sweep('campaigns/seeds'))"
 
 Each combination (parameter values x seed x rule) is one run with its own MCAP log in --out;
 logs (and a figure) that exist already are refused unless --overwrite is given.
 viol(13) counts the recording-grid samples of /agent_<i>/state with e_norm > mu_e p_norm.
 --find-boundary NAME bisects, per rule and seed (and fixed --param values), the value of NAME
 where the run stops settling (D within 5 % of D(0) to the horizon, not diverged), to +-5 %.
+--campaign DIR keeps the logs (DIR/logs) and a table of the finished cells (DIR/cells.jsonl, a
+line written to disk as each cell ends) and runs only the cells DIR lacks: a cell is keyed by a
+hash of its resolved scenario, rule, values, seed, transport and the versions that change numbers
+(this tool's, numpy's, scipy's, the BLAS kernel), so a changed scenario or version runs anew. A
+failed cell does not stop a campaign: it is recorded, the others run, and the sweep exits 1 at
+the end naming it (it runs again next time). Without --campaign the first failure stops the sweep.
 A rule defined outside `agent`: name its module in $FORMATION_COSIM_RULES (see the README).
 """
 
@@ -72,8 +83,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--overwrite", action="store_true",
                    help="replace logs (and the -o figure) of an earlier sweep (default: refuse, "
                         "exit 2, naming the file, before any run starts)")
+    s.add_argument("--campaign", default=None, metavar="DIR",
+                   help="keep the logs and a table of finished cells in DIR; run only the cells "
+                        "DIR lacks (resume after Ctrl-C or a crash, add seeds or values later); "
+                        "a failed cell does not stop the others (exit 1 at the end); read it "
+                        "back with orchestrator.load_sweep(DIR)")
     s.add_argument("--no-progress", action="store_true",
-                   help="no progress (default: a bar on a terminal, else a line per 10%% of the runs)")
+                   help="no progress (default: a bar on a terminal, else a line per 10%% of the "
+                        "runs, with the runs done, running, failed and skipped and the time left)")
     b = s.add_argument_group("boundary search", "instead of a grid: where each run stops settling")
     b.add_argument("--find-boundary", default=None, metavar="NAME",
                    help="bisect NAME per rule and seed (and fixed --param values) to where the run "
@@ -102,16 +119,29 @@ def run(args: argparse.Namespace) -> int:
         name, values = sweep.parse_param(p)
         params[name] = values
     if args.find_boundary is not None:
+        if args.campaign is not None:
+            raise ScenarioError([("--campaign", args.campaign,
+                                  "expected no --campaign with --find-boundary")], "--campaign")
         return _boundary(args, rules, seeds, params)
+    if args.campaign is not None and args.out is not None:
+        raise ScenarioError([("--out", args.out, "expected no --out with --campaign (the logs go "
+                              f"to {args.campaign}/logs)")], "--out")
     args.out = args.out or "logs/sweep"
     output_dir(args.out, "--out", "the MCAP logs")
     if args.figure:  # checked now, not after the runs
-        output_file(args.figure, "-o", "the figure", overwrite=args.overwrite, example="sweep.png")
+        # a campaign's command is run again as it is: its figure is replaced
+        output_file(args.figure, "-o", "the figure", overwrite=args.overwrite or args.campaign is not None,
+                    example="sweep.png")
     try:
         sw = sweep.run_sweep(args.scenario, rules, seeds, params, horizon=args.horizon,
                              transport=args.transport, out_dir=args.out,
                              progress=False if args.no_progress else None, jobs=args.jobs,
-                             overwrite=args.overwrite)
+                             overwrite=args.overwrite, campaign=args.campaign)
+    except KeyboardInterrupt:
+        if args.campaign is not None:
+            print(f"campaign {args.campaign}: interrupted; the cells finished are kept, the same "
+                  "command runs the others", file=sys.stderr, flush=True)
+        raise
     except ScenarioError as exc:  # a bad --horizon is the option's problem
         if args.horizon is not None and any(f == "run.horizon" for f, _, _ in exc.problems):
             raise ScenarioError([("--horizon" if f == "run.horizon" else f, v, e)
@@ -125,7 +155,21 @@ def run(args: argparse.Namespace) -> int:
     if args.figure:
         path = sweep.figure(sw, args.figure)
         print(f"figure: {path}", file=sys.stderr)
+    if args.campaign is not None:
+        return _campaign_end(args.campaign, sw)
     return 0
+
+
+def _campaign_end(where: str, sw) -> int:
+    """The campaign's closing lines on stderr; 1 when a cell failed (each named), else 0."""
+    ran = len(sw.rows) - sw.skipped + len(sw.failed)
+    print(f"campaign {where}: {len(sw.rows) + len(sw.failed)} cells, {ran} run now, "
+          f"{sw.skipped} skipped (finished before), {len(sw.failed)} failed", file=sys.stderr)
+    for cell, error in sw.failed:
+        print(f"  failed: {cell}: {error}", file=sys.stderr)
+    if sw.failed:
+        print(f"campaign {where}: the same command runs the failed cells again", file=sys.stderr)
+    return 1 if sw.failed else 0
 
 
 def _boundary(args: argparse.Namespace, rules: list[str], seeds: list[int], params: dict) -> int:

@@ -7,7 +7,11 @@ row (`SweepRow`). The package, in the order a sweep uses it:
 - `params`: what can be swept (`SWEEPABLE`, ``rule.<name>``), parsing ``--seeds`` and
   ``--param``, and a scenario with swept values set (`scenario_with`);
 - `plan`: the cells of a study, each scenario validated and designed before any run starts;
-- `execute`: running the cells, one by one or in a local pool of forked workers;
+- `executor`: the interface of what runs the cells (`Executor`, `Outcome`: one per cell as
+  its run ends);
+- `execute`: `LocalPool`, running the cells here, one by one or in a pool of forked workers;
+- `campaign`: a sweep kept in a directory, each finished cell recorded as it ends and not run
+  again (``sweep --campaign DIR``), read back by `load_sweep`;
 - `results`: one row per cell (`SweepRow`, `violations_13`), the `Sweep` and its JSON;
 - `study`: `run_sweep`, from the options to the rows;
 - `boundary`: instead of a grid, where each run stops settling along one network parameter
@@ -27,10 +31,18 @@ from .params import SWEEPABLE, parse_param, parse_seeds, scenario_with
 from .results import Sweep, SweepRow, to_json_text, violations_13
 from .study import run_sweep
 
+
+def load_sweep(root: str | Path, *, failed: bool = False):
+    """A campaign as a pandas DataFrame (`orchestrator.sweep.campaign.load_sweep`)."""
+    from .campaign import load_sweep as load
+
+    return load(root, failed=failed)
+
+
 __all__ = [
     "SWEEPABLE", "Sweep", "SweepRow", "figure", "figure_scatter", "figure_vs_params",
-    "format_table", "parse_param", "parse_seeds", "run_sweep", "scenario_with", "to_json_text",
-    "violations_13",
+    "format_table", "load_sweep", "parse_param", "parse_seeds", "run_sweep", "scenario_with",
+    "to_json_text", "violations_13",
 ]
 
 

@@ -243,13 +243,13 @@ def load_sweep(root: str | Path, *, failed: bool = False) -> Any:
                                "rule": e.get("rule"), "seed": e.get("seed")}
         rec.update(e.get("params") or {})
         row = e.get("row") or {}
-        for name, value in row.items():
-            if name in ("rule", "seed", "params", "log"):
+        for name in (f.name for f in fields(SweepRow)):  # in the row's order
+            if name in ("rule", "seed", "params", "log") or name not in row:
                 continue
             if name == "by_condition":
-                rec.update({f"events_{c}": k for c, k in (value or {}).items()})
+                rec.update({f"events_{c}": k for c, k in sorted((row[name] or {}).items())})
             else:
-                rec[name] = value
+                rec[name] = row[name]
         rec["log"] = str((root / e["log"]).resolve()) if e.get("log") else None
         rec["error"] = e.get("error")
         records.append(rec)
