@@ -159,11 +159,12 @@ class CellProgress(Progress):
                  monitor: bool = True, clock: Callable[[], float] = time.perf_counter) -> None:
         self.skipped = int(skipped)
         self.done = self.failed = self.running = 0
-        super().__init__(total, desc, unit="run", stream=stream, tty=tty, steps=steps,
-                         bar_format=CELL_BAR_FORMAT, monitor=monitor, clock=clock)
-        if self.skipped:
+        self.stream = stream if stream is not None else sys.stderr
+        if self.skipped:  # before the bar, on a line of its own
             self._write(f"{desc}: {self.skipped} of {self.skipped + int(total)} cells finished "
                         f"before, skipped; {int(total)} to run")
+        super().__init__(total, desc, unit="run", stream=self.stream, tty=tty, steps=steps,
+                         bar_format=CELL_BAR_FORMAT, monitor=monitor, clock=clock)
         self._postfix()
 
     def started(self) -> None:

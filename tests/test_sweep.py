@@ -159,3 +159,43 @@ def test_parallel_sweep_stops_its_runs_on_sigint(tmp_path) -> None:
         assert logread.has_summary(log)
         errors = [r for t, _, r in logread.iter_records(log) if t == "/run/error"]
         assert [e["message"] for e in errors] == ["interrupted"], log
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_local_pool_outcomes_and_a_failed_run_s_log(tmp_path, monkeypatch, jobs) -> None:
+    """`LocalPool` yields one outcome per cell (its index, its row or its error); a run that
+    fails keeps its finished log as ``.failed.mcap`` and leaves nothing at the cell's path; a
+    sweep without a campaign stops at it, naming the cell."""
+    from orchestrator import simulation
+    from orchestrator.errors import RunError
+    from orchestrator.log import has_summary
+    from orchestrator.scenario import load_scenario
+    from orchestrator.sweep.execute import LocalPool
+    from orchestrator.sweep.plan import plan_cells
+
+    real = simulation.run
+
+    def fails_for_seed_1(scenario, *a, **k):
+        res = real(scenario, *a, **k)             # the log is finished first
+        if scenario.seed == 1:
+            raise RuntimeError("after the log")
+        return res
+
+    monkeypatch.setattr(simulation, "run", fails_for_seed_1)
+    cells = plan_cells(load_scenario("paper", horizon=0.004), ["st"], [0, 1, 2], {}, "inprocess",
+                       tmp_path)
+    started: list[int] = []
+    outs = sorted(LocalPool(jobs).run(cells, started.append), key=lambda o: o.index)
+    assert sorted(started) == [0, 1, 2] and [o.index for o in outs] == [0, 1, 2]
+    assert [o.ok for o in outs] == [True, False, True]
+    assert outs[1].error == "RuntimeError: after the log" and outs[1].row is None
+    assert [(o.row.seed, o.row.log) for o in outs if o.ok] == [(0, str(cells[0].path)),
+                                                              (2, str(cells[2].path))]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "paper_st_seed0.mcap", "paper_st_seed1.failed.mcap", "paper_st_seed2.mcap"]
+    assert has_summary(tmp_path / "paper_st_seed1.failed.mcap")
+    with pytest.raises(RunError, match=r"run st, seed 1 \(.*paper_st_seed1.mcap\): RuntimeError: after the log"):
+        sweep.run_sweep("paper", ["st"], [0, 1, 2], horizon=0.004, out_dir=tmp_path / "s",
+                        progress=False, jobs=jobs)
+    assert not (tmp_path / "s" / "paper_st_seed1.mcap").exists()
+    assert not list(tmp_path.rglob("*.partial"))
