@@ -274,6 +274,10 @@ def test_one_campaign_one_sweep_at_a_time(tmp_path) -> None:
         with pytest.raises(ScenarioError, match="--campaign"):
             cp.Campaign(tmp_path / "c")
     cp.Campaign(tmp_path / "c").close()         # free again
+    with pytest.raises(ScenarioError, match="expected each cell once"):   # before any run
+        sweep.run_sweep("paper", ["st", "st"], [0], horizon=0.001, campaign=tmp_path / "d",
+                        progress=False)
+    assert not (tmp_path / "d").exists()
     (tmp_path / "file").write_text("")
     with pytest.raises(ScenarioError, match="expected a directory"):
         cp.Campaign(tmp_path / "file")

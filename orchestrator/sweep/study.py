@@ -91,6 +91,11 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
     rows: dict[int, SweepRow] = {}
     keys: list[str] = []
     if campaign is not None:
+        names = [cell_name(c) for c in cells]
+        twice = next((n for n in names if names.count(n) > 1), None)
+        if twice is not None:  # one log, one line per cell: two runs of it would clash
+            raise ScenarioError([("--rules", twice, "expected each cell once, not a rule, seed "
+                                  "or value given twice")], "--campaign")
         camp = Campaign(campaign)
         try:
             keys = [camp.key(c) for c in cells]
@@ -126,12 +131,13 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
             i = todo[oc.index]
             cell = cells[i]
             if oc.error is not None:
+                error = oc.error if oc.where == "local" else f"{oc.error} (on {oc.where})"
                 if bar is not None:
                     bar.finished(ok=False)
                 if camp is None:
-                    raise RunError(f"run {cell_name(cell)}: {oc.error}")
-                camp.record(keys[i], cell, base.horizon, base.name, error=oc.error)
-                sw.failed.append((cell_name(cell), oc.error))
+                    raise RunError(f"run {cell_name(cell)}: {error}")
+                camp.record(keys[i], cell, base.horizon, base.name, error=error)
+                sw.failed.append((cell_name(cell), error))
                 continue
             if camp is not None:
                 camp.record(keys[i], cell, base.horizon, base.name, row=oc.row)
