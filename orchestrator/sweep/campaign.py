@@ -176,7 +176,8 @@ class Campaign:
         entry = {"key": key, "status": "done" if row is not None else "failed",
                  "scenario": scenario, "horizon": horizon, "transport": cell.transport,
                  "rule": cell.rule, "seed": cell.seed, "params": dict(cell.params), "log": rel,
-                 "log_bytes": log.stat().st_size if row is not None else None,
+                 # a log not here (an executor that did not bring it back) runs again next time
+                 "log_bytes": log.stat().st_size if row is not None and log.exists() else None,
                  "error": error, "versions": self.versions, "row": body,
                  "recorded_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         append_line(self.root / TABLE, json.dumps(entry, sort_keys=True, allow_nan=True))

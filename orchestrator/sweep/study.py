@@ -125,8 +125,9 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
         if bar is not None:
             bar.started()
 
-    outcomes = executor.run([cells[i] for i in todo], started)
+    outcomes = None
     try:
+        outcomes = executor.run([cells[i] for i in todo], started)
         for oc in outcomes:
             i = todo[oc.index]
             cell = cells[i]
