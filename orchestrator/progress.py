@@ -1,12 +1,13 @@
 """Progress of a long job on stderr: a tqdm bar on a terminal, else one short line per 10 %.
 
-One class for `run` (virtual seconds of a run) and `sweep` (runs of a sweep). On a terminal it
+`Progress` counts the virtual seconds of a run (`run`), or anything else in a unit of its own;
+`CellProgress`, below, the cells of a study (`sweep`). On a terminal it
 is a tqdm bar that clears itself when closed. Anywhere else (a CI log, a file, a pipe) a bar
 would be a stream of carriage returns, and no output at all leaves a log silent for minutes:
 there it writes one line each time another tenth of the total is reached, e.g.
 
     st (zenoh): 30% (0.450/1.500 s virtual, 12.3 s wall)
-    sweep: 50% (6/12 runs, 40.1 s wall)
+    copies: 50% (6/12 files, 40.1 s wall)
 
 and nothing else (no line at creation or at `close`). The interface is that of the tqdm bar it
 replaces: ``Progress(total, desc)``, ``update(delta)``, ``n``, ``set_postfix_str``, ``close``,
@@ -14,9 +15,10 @@ and ``update_to(value)`` for callers that know where they are rather than how fa
 
 `CellProgress` is that of a study's cells (`sweep`, a campaign): how many are done, running,
 failed and skipped (finished by an earlier run of the campaign), and the time left at the pace
-so far, after the bar on a terminal and in each line elsewhere:
+so far, after the bar on a terminal and in each line elsewhere (the time left is that of 10 s per
+cell ended so far):
 
-    sweep: 50% (6/12 runs: 5 done, 1 failed, 2 running, 3 skipped; 40.1 s wall, about 40 s left)
+    sweep: 50% (6/12 runs: 5 done, 1 failed, 2 running, 3 skipped; 60.0 s wall, about 1 min 00 s left)
 """
 
 from __future__ import annotations
