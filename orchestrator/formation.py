@@ -12,14 +12,16 @@ feed-forward v_i(t) of (15), and the check that (15) has a solution (Remark 4).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from agent.errors import ExpressionError
 from agent.expressions import Expr, FormationExpr, parse, parse_vector
+from agent.expressions.language import CONSTANTS
 from orchestrator.validate import Problem, Problems, readonly, toml_text
 
 __all__ = [
@@ -29,10 +31,12 @@ __all__ = [
     "FEASIBILITY_RTOL",
     "Formation",
     "check_formation",
+    "check_formation_pointwise",
     "derive_h_dot",
     "fd_error",
     "feasibility_times",
     "formation_from_table",
+    "formation_grid_clear",
     "parse_exprs",
     "to_sympy",
 ]
@@ -234,7 +238,21 @@ def check_formation(formation: Formation, horizon: float, *, h_dot_given: bool) 
     """The first problem of ``formation`` over [0, horizon] (:func:`feasibility_times`), or None:
     an expression that cannot be evaluated, an h_dot that is not the derivative of h (reported
     at ``formation.h_dot[k]`` when given, else ``formation.h[k]``), or a residual of (15) above
-    FEASIBILITY_RTOL (1 + max |h_dot_i - A h_i|, |h_i|) (Remark 4)."""
+    FEASIBILITY_RTOL (1 + max |h_dot_i - A h_i|, |h_i|) (Remark 4).
+
+    Every agent at every instant is checked at once over numpy arrays
+    (:func:`formation_grid_clear`, milliseconds at N = 1000); only a formation that this does not
+    clear with a margin is checked point by point (:func:`check_formation_pointwise`), which
+    names the problem."""
+    if formation_grid_clear(formation, horizon):
+        return None
+    return check_formation_pointwise(formation, horizon, h_dot_given=h_dot_given)
+
+
+def check_formation_pointwise(formation: Formation, horizon: float, *,
+                              h_dot_given: bool) -> Problem | None:
+    """:func:`check_formation` one agent and instant at a time, with the agents' own scalar
+    evaluation (`agent.expressions`): the first problem, with where and why."""
     A, B, v = formation.A, formation.B, formation.v
     n = A.shape[0]
     N = formation.n_agents
@@ -291,6 +309,100 @@ def check_formation(formation: Formation, horizon: float, *, h_dot_given: bool) 
                 f"{i}, t = {t:.6g} the residual is {np.array2string(r, precision=4)} "
                 f"(max |r| = {rn:.3g} > {tol:.3g})")
     return None
+
+
+# ---- the same check over arrays ------------------------------------------------------------
+
+#: The functions of the expression language (`agent.expressions.language.FUNCTIONS`) over numpy
+#: arrays. Where the scalar one raises (a domain error, an overflow, a division by zero) the
+#: array one gives a value that is not finite, which sends the check to the pointwise path.
+_ARRAY_FUNCTIONS: dict[str, Callable[..., np.ndarray]] = {
+    "sin": np.sin, "cos": np.cos, "tan": np.tan, "asin": np.arcsin, "acos": np.arccos,
+    "atan": np.arctan, "atan2": np.arctan2, "sinh": np.sinh, "cosh": np.cosh, "tanh": np.tanh,
+    "exp": np.exp, "sqrt": np.sqrt, "abs": np.abs, "Abs": np.abs, "sign": np.sign,
+    "log": lambda x, base=None: np.log(x) if base is None else np.log(x) / np.log(base),
+    "min": lambda *xs: functools.reduce(np.minimum, xs),
+    "max": lambda *xs: functools.reduce(np.maximum, xs),
+}
+_ARRAY_OPS: dict[str, Callable[[Any, Any], Any]] = {
+    "+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide, "**": np.power,
+}
+
+
+def _array_eval(tree: tuple, t: np.ndarray, i: np.ndarray, N: float) -> Any:
+    """A validated expression tree (`agent.expressions.language.Tree`) over arrays t and i
+    (broadcast together): the operations of `agent.expressions.compiler`, elementwise, up to
+    the last bit of the math library."""
+    tag = tree[0]
+    if tag == "num":
+        return tree[1]
+    if tag == "const":
+        return CONSTANTS[tree[1]]
+    if tag == "name":
+        return t if tree[1] == "t" else (i if tree[1] == "i" else N)
+    if tag == "neg":
+        return np.negative(_array_eval(tree[1], t, i, N))
+    if tag == "pos":
+        return _array_eval(tree[1], t, i, N)
+    if tag == "bin":
+        return _ARRAY_OPS[tree[1]](_array_eval(tree[2], t, i, N), _array_eval(tree[3], t, i, N))
+    if tag == "call":
+        return _ARRAY_FUNCTIONS[tree[1]](*(_array_eval(x, t, i, N) for x in tree[2]))
+    raise AssertionError(f"unknown tree node {tag!r}")  # pragma: no cover
+
+
+def _array_vector(expr: FormationExpr, t: np.ndarray, i: np.ndarray, N: int) -> np.ndarray:
+    """Every component of ``expr`` at every (i, t): shape (components, *broadcast(i, t))."""
+    shape = np.broadcast_shapes(np.shape(t), np.shape(i))
+    return np.stack([np.broadcast_to(np.asarray(_array_eval(c.tree, t, i, float(N)), float), shape)
+                     for c in expr.components])
+
+
+def formation_grid_clear(formation: Formation, horizon: float, margin: float = 0.5) -> bool:
+    """True when every agent at every instant of :func:`feasibility_times` passes the checks of
+    :func:`check_formation` with room: every value finite, the h_dot error of :func:`fd_error`
+    (the same steps, quartered per point while above FD_RTOL) at most ``margin`` FD_RTOL and the
+    residual of (15) at most ``margin`` times its tolerance. False says only "not cleared here":
+    the pointwise check then decides, so a formation near a bound, or one whose scalar
+    evaluation raises, gets that check's verdict and message. The margin is many orders above
+    the difference between array and scalar evaluation (a few ulp of h)."""
+    A, B = formation.A, formation.B
+    N = formation.n_agents
+    t = feasibility_times(horizon)[None, :]
+    i = np.arange(1.0, N + 1.0)[:, None]
+    with np.errstate(all="ignore"):
+        try:
+            hv = _array_vector(formation.h_expr, t, i, N)
+            hd = _array_vector(formation.h_dot_expr, t, i, N)
+            v = None if formation.v_expr is None else _array_vector(formation.v_expr, t, i, N)
+        except (ArithmeticError, ValueError, TypeError):  # pragma: no cover - numpy warns instead
+            return False
+        if not (np.isfinite(hv).all() and np.isfinite(hd).all() and (v is None or np.isfinite(v).all())):
+            return False
+        tt = np.broadcast_to(t, hv.shape[1:])
+        step = 1e-5 * np.sqrt(1.0 + np.abs(tt))
+        best = np.full(hv.shape, np.inf)
+        open_ = np.ones(hv.shape[1:], bool)
+        scale_fd = 1.0 + np.abs(hd) + np.abs(hv)
+        for _ in range(5):
+            t_plus, t_minus = tt + step, tt - step
+            fd = (_array_vector(formation.h_expr, t_plus, i, N)
+                  - _array_vector(formation.h_expr, t_minus, i, N)) / (t_plus - t_minus)
+            err = np.abs(fd - hd) / scale_fd
+            best = np.where(open_, np.fmin(best, err), best)
+            open_ &= ~(np.max(best, axis=0) <= FD_RTOL)
+            if not open_.any():
+                break
+            step = np.where(open_, step / 4, step)
+        if not np.isfinite(best).all() or float(np.max(best)) > margin * FD_RTOL:
+            return False
+        drift = hd - np.einsum("ab,bnt->ant", A, hv)
+        scale = max(float(np.max(np.abs(drift))), float(np.max(np.abs(hv))))
+        if v is None:
+            r = np.einsum("ab,bnt->ant", np.eye(A.shape[0]) - B @ np.linalg.pinv(B), drift)
+        else:
+            r = np.einsum("ab,bnt->ant", B, v) - drift
+        return bool(np.isfinite(r).all()) and float(np.max(np.abs(r))) <= margin * FEASIBILITY_RTOL * (1.0 + scale)
 
 
 # ---- the [formation] table ------------------------------------------------------------------
