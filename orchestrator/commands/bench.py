@@ -10,6 +10,8 @@ EXAMPLES = """examples:
   python -m orchestrator bench --repeat 3          # about 13 min (see below): N = 8, 32, 64 (+128 in-process)
   python -m orchestrator bench --sizes 8,32 --json > bench.json
   python -m orchestrator bench --full              # N = 128 over Zenoh too
+  python -m orchestrator bench --against-n 8,32,128,512,1000 --rules st,predict
+                                                   # only: in-process cost against N (6-regular)
 
 Sections: (a) raw Zenoh round trips and 3-neighbour fan-out, with their CPU time, (b) the paper
 scenario under ST over Zenoh and in-process (cost per event against (a), CPU time per event and
@@ -67,10 +69,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--full", action="store_true",
                    help="also run N = 128 over Zenoh (default: in-process only)")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
+    b.add_argument("--against-n", type=_sizes, default=None, metavar="SIZES",
+                   help="instead of the sections above: in-process runs of a random 6-regular "
+                        "graph of each N (e.g. 8,32,128,512,1000): wall time per virtual second, "
+                        "events/s, CPU time per event, peak RSS against the estimate")
+    b.add_argument("--rules", default="st", help="with --against-n: the rules, e.g. st,predict (default st)")
+    b.add_argument("--horizon", type=float, default=None,
+                   help="with --against-n: virtual seconds per run (default 0.002)")
 
 
 def run(args: argparse.Namespace) -> int:
     from ..bench import format_report, run_bench, settings
+
+    if args.against_n:
+        from ..bench import scale
+        from ..bench.common import progress
+
+        res = scale.against_n(args.against_n, args.rules.split(","),
+                              args.horizon or scale.AGAINST_N_HORIZON_S, args.repeat, progress)
+        print(json.dumps(res, indent=2) if args.json else scale.format_against_n(res))
+        return 0
 
     cfg = settings(repeat=args.repeat, quick=args.quick, sizes=args.sizes, full=args.full,
                    samples=args.samples)

@@ -1,0 +1,49 @@
+"""``bench --against-n`` (orchestrator.bench.scale.against_n) and its family: every agent of
+degree 6 at every N, the figures of a run consistent with its counts, and the raised bound on
+the work within one instant that lets ``predict`` start on a graph of more than 32 edges."""
+
+from __future__ import annotations
+
+import pytest
+
+from orchestrator.bench import scale
+from orchestrator.cli import main
+
+
+@pytest.mark.parametrize("n", [8, 20])
+def test_family_is_6_regular_with_auto_gains(n):
+    from orchestrator.gains import auto_beta, auto_gamma
+
+    sc = scale.regular_scenario(n, 2e-3)
+    assert sc.n_agents == n and sc.horizon == 2e-3 and sc.name == f"regular{n}"
+    assert sc.graph.degrees() == (6.0,) * n and len(sc.graph.edges) == 3 * n
+    assert sc.beta == auto_beta(sc.graph.lambda_2) and sc.gamma == auto_gamma(sc.graph.lambda_N)
+
+
+def test_allow_microsteps_only_raises(monkeypatch):
+    from orchestrator.sim import environment
+
+    monkeypatch.setattr(environment, "MAX_MICROSTEPS", 64)
+    scale.allow_microsteps(60)
+    assert environment.MAX_MICROSTEPS == 64 * 2 * 60
+    scale.allow_microsteps(1)
+    assert environment.MAX_MICROSTEPS == 64 * 2 * 60
+
+
+def test_against_n_rows(monkeypatch, capsys):
+    from orchestrator.sim import environment
+
+    monkeypatch.setattr(environment, "MAX_MICROSTEPS", 64)
+    res = scale.against_n([12], ["st", "predict"], horizon=2e-3)
+    assert [(r["n"], r["rule"]) for r in res["rows"]] == [(12, "st"), (12, "predict")]
+    for r in res["rows"]:
+        assert r["edges"] == 36 and r["events"] == r["triggers"] + 12 and r["events"] > 12
+        loop = r["loop_s"]["median"]
+        assert r["wall_per_virtual_s"]["median"] == pytest.approx(loop / 2e-3)
+        assert r["events_per_s"]["median"] == pytest.approx(r["events"] / loop)
+        assert r["peak_rss_mb"] > 0 and r["estimate_mb"] == pytest.approx(100 + 64 * 144 / 1e6 + 18)
+    text = scale.format_against_n(res)
+    assert "regular" in text and text.count("\n") == 4   # title, header, rule, two rows
+    assert main(["bench", "--against-n", "8", "--horizon", "0.002"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].startswith("against N, in-process") and "\n8 " in out
