@@ -17,6 +17,7 @@ what a short horizon sees, so the per-agent rates are comparable between sizes o
 horizon; ``--common S`` runs every size at S too.
 
     PYTHONPATH=$PWD python benchmarks/scaling.py --estimate            # one short run per (N, rule)
+    PYTHONPATH=$PWD python benchmarks/scaling.py --big regular1000:st:0.01   # one big run, memory
     PYTHONPATH=$PWD python benchmarks/scaling.py --sizes 8,32,128,512 --seeds 0-2 --jobs 2 \\
         --horizon 8=0.05,32=0.05,128=0.02,512=0.01 --out logs/scaling \\
         --json docs/figures/scaling.json --figure docs/figures/scaling.png
@@ -40,6 +41,8 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
+
+from orchestrator.bench.scale import allow_microsteps  # noqa: E402  (predict beyond 32 edges)
 
 #: The families of the study: name -> (the [graph] table without n, words for the table).
 FAMILIES: dict[str, tuple[dict[str, Any], str]] = {
@@ -69,18 +72,6 @@ def family_scenario_path(family: str, n: int, out: Path) -> Path:
     return path
 
 
-def allow_microsteps(n_edges: int) -> None:
-    """Raise the environment's bound on the work scheduled back within one instant to 64 per
-    directed link. `orchestrator.sim.environment.Environment.schedule` counts every event
-    scheduled at the current instant in an earlier phase against MAX_MICROSTEPS = 64: at t = 0
-    of ``predict`` every agent pushes to every neighbour, 2 |E| push arrivals, so any graph
-    with more than 32 edges (a 6-regular graph of 11 agents) stops there. The bound only stops
-    a run; the log of a run it lets through is the same."""
-    from orchestrator.sim import environment
-
-    environment.MAX_MICROSTEPS = max(environment.MAX_MICROSTEPS, 64 * 2 * n_edges)
-
-
 def _median(values: list[float | None]) -> float | None:
     vals = [v for v in values if v is not None]
     return statistics.median(vals) if vals else None
@@ -92,7 +83,7 @@ def run_size(family: str, n: int, horizon: float, rules: list[str], seeds: list[
     from orchestrator.sweep import run_sweep
 
     path = family_scenario_path(family, n, out)
-    allow_microsteps(3 * n * 2)   # a generous count of edges: degree 6 on average
+    allow_microsteps(3 * n)   # |E| of a degree-6 family
     logs = out / f"{family}{n}_h{horizon:g}"
     t0 = time.perf_counter()
     sw = run_sweep(str(path), rules, seeds, horizon=horizon, out_dir=logs, progress=False,
@@ -220,6 +211,40 @@ def estimate(sizes: list[int], rules: list[str], family: str, horizon: float, ou
     return rows
 
 
+def big_run(scenario: str, rule: str, horizon: float, out: Path, target: float = 0.5) -> dict:
+    """One in-process run of a built-in (e.g. ``regular1000``) at ``horizon``: wall and CPU
+    time, events and events per wall second, this process's peak RSS (ru_maxrss: run it in a
+    process of its own) beside `orchestrator.capacity.estimate_memory`, and the wall time of
+    ``target`` virtual seconds extrapolated linearly (an upper bound when ``horizon`` is in the
+    transient, where events crowd)."""
+    import resource
+
+    from orchestrator import run as run_one
+    from orchestrator.capacity import estimate_memory
+    from orchestrator.scenario import load_scenario
+
+    t0 = time.perf_counter()
+    sc = load_scenario(scenario, horizon=horizon)
+    allow_microsteps(len(sc.graph.edges))
+    loaded = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = run_one(sc, rule, out=out, overwrite=True)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    size = res.path.stat().st_size
+    res.path.unlink(missing_ok=True)
+    events = res.total_triggers + sc.n_agents
+    row = {"scenario": scenario, "n": sc.n_agents, "rule": rule, "horizon_s": horizon,
+           "load_s": loaded, "wall_s": wall, "cpu_s": cpu, "events": events,
+           "messages": res.total_messages, "events_per_wall_s": events / wall,
+           "events_per_cpu_s": events / cpu, "wall_per_virtual_s": wall / horizon,
+           f"wall_for_{target:g}_s_extrapolated": wall * target / horizon,
+           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+           "estimate_mb": estimate_memory(sc.n_agents, "inprocess").total_mb, "log_mb": size / 1e6,
+           "load_average": os.getloadavg()}
+    print(json.dumps(row), flush=True)
+    return row
+
+
 def _horizons(text: str, sizes: list[int], default: float) -> dict[int, float]:
     out = {n: default for n in sizes}
     for part in filter(None, (text or "").split(",")):
@@ -242,6 +267,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--csv", default="docs/figures/scaling.csv", help="the medians")
     ap.add_argument("--figure", default="docs/figures/scaling.png")
     ap.add_argument("--keep-logs", action="store_true")
+    ap.add_argument("--big", metavar="SCENARIO:RULE:HORIZON",
+                    help="only one run of a built-in, e.g. regular1000:st:0.01 (wall, events/s, "
+                         "peak RSS against the capacity estimate)")
     ap.add_argument("--estimate", action="store_true",
                     help="only one short run (--default-horizon, seed 0, first family) per (N, rule)")
     args = ap.parse_args(argv)
@@ -252,6 +280,10 @@ def main(argv: list[str] | None = None) -> int:
     families = args.families.split(",")
     rules = args.rules.split(",")
     out = Path(args.out)
+    if args.big:
+        name, rule, h = args.big.split(":")
+        big_run(name, rule, float(h), out / "big")
+        return 0
     if args.estimate:
         rows = estimate(sizes, rules, families[0], args.default_horizon, out)
         print(json.dumps(rows, indent=1))

@@ -47,3 +47,27 @@ def test_against_n_rows(monkeypatch, capsys):
     assert main(["bench", "--against-n", "8", "--horizon", "0.002"]) == 0
     out = capsys.readouterr().out
     assert out.splitlines()[0].startswith("against N, in-process") and "\n8 " in out
+
+
+def test_scaling_study_scenarios_and_table(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    from orchestrator.scenario import load_scenario
+
+    spec = importlib.util.spec_from_file_location(
+        "scaling", Path(__file__).resolve().parent.parent / "benchmarks" / "scaling.py")
+    scaling = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scaling)
+    reg = load_scenario(str(scaling.family_scenario_path("regular", 16, tmp_path)))
+    ws = load_scenario(str(scaling.family_scenario_path("ws", 16, tmp_path)))
+    assert reg.name == "regular16" and reg.graph.degrees() == (6.0,) * 16
+    assert ws.name == "ws16" and len(ws.graph.edges) == 16 * 3   # rewiring keeps |E| = N k / 2
+    assert reg.formation.h == load_scenario("regular256").formation.h
+    row = {"family": "regular", "n": 16, "horizon_s": 0.01, "rule": "st", "seeds": 3,
+           "messages_per_agent_s": 500.0, "events_per_agent_s": 40.0, "settling_5pct_D0_s": None,
+           "D_final": 1.5, "wall_per_virtual_s": 2000.0, "events_per_wall_s": 80.0, "wall_s": 20.0,
+           "settled": 0, "diverged": 0, "message_saving_vs_et": 0.25}
+    table = scaling.markdown([row])
+    assert table.splitlines()[2] == ("| regular | 16 | 0.01 s | st | 500 | 25.0 % | 40 | - | 1.5 "
+                                     "| 2,000 | 80 |")
