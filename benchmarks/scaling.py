@@ -103,23 +103,42 @@ def run_size(family: str, n: int, horizon: float, rules: list[str], seeds: list[
         })
     if not keep_logs:
         shutil.rmtree(logs, ignore_errors=True)
-    summary = []
-    for rule in rules:
-        rs = [x for x in runs if x["rule"] == rule]
-        row = {"family": family, "n": n, "horizon_s": horizon, "rule": rule, "seeds": len(rs)}
-        for key in ("messages_per_agent_s", "events_per_agent_s", "settling_5pct_D0_s", "D_final",
-                    "wall_per_virtual_s", "events_per_wall_s", "wall_s"):
-            row[key] = _median([x[key] for x in rs])
-        row["settled"] = sum(x["settling_5pct_D0_s"] is not None for x in rs)
-        row["diverged"] = sum(x["diverged_at_s"] is not None for x in rs)
-        summary.append(row)
-    et = next((s for s in summary if s["rule"] == "et"), None)
-    for s in summary:
-        s["message_saving_vs_et"] = (None if et is None or not et["messages_per_agent_s"]
-                                     else 1.0 - s["messages_per_agent_s"] / et["messages_per_agent_s"])
+    summary = summarise(runs)
     print(f"[scaling] {family}{n} at {horizon:g} s: {len(runs)} runs in {took:.0f} s "
           f"(load average {os.getloadavg()[0]:.1f})", file=sys.stderr, flush=True)
     return runs, summary
+
+
+def summarise(runs: list[dict]) -> list[dict]:
+    """The medians over the seeds per (family, N, horizon, rule), in the order first met, with
+    the saving of messages against ``et`` at the same (family, N, horizon). A run that stopped
+    without a formation error (D(0) unknown, not diverged) was stopped by the environment's
+    Zeno watch: it is counted in ``stopped`` and left out of the medians."""
+    keys: list[tuple] = []
+    for r in runs:
+        k = (r["family"], r["n"], r["horizon_s"], r["rule"])
+        if k not in keys:
+            keys.append(k)
+    summary = []
+    for family, n, horizon, rule in keys:
+        rs = [x for x in runs if (x["family"], x["n"], x["horizon_s"], x["rule"]) == (family, n, horizon, rule)]
+        stopped = [x for x in rs if x["D0"] is None and x["diverged_at_s"] is None]
+        ok = [x for x in rs if x not in stopped]
+        row = {"family": family, "n": n, "horizon_s": horizon, "rule": rule, "seeds": len(rs)}
+        for key in ("messages_per_agent_s", "events_per_agent_s", "settling_5pct_D0_s", "D_final",
+                    "wall_per_virtual_s", "events_per_wall_s", "wall_s"):
+            row[key] = _median([x[key] for x in ok])
+        row["settled"] = sum(x["settling_5pct_D0_s"] is not None for x in ok)
+        row["diverged"] = sum(x["diverged_at_s"] is not None for x in ok)
+        row["stopped"] = len(stopped)
+        summary.append(row)
+    for s in summary:
+        et = next((e for e in summary if e["rule"] == "et" and
+                   (e["family"], e["n"], e["horizon_s"]) == (s["family"], s["n"], s["horizon_s"])), None)
+        s["message_saving_vs_et"] = (None if et is None or not et["messages_per_agent_s"]
+                                     or s["messages_per_agent_s"] is None
+                                     else 1.0 - s["messages_per_agent_s"] / et["messages_per_agent_s"])
+    return summary
 
 
 def _fmt(x: float | None, digits: int = 3) -> str:
@@ -137,11 +156,13 @@ def markdown(summary: list[dict]) -> str:
              "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for s in summary:
         sav = s.get("message_saving_vs_et")
+        note = (f" ({s['diverged']} diverged)" if s["diverged"] else "") + \
+            (f" ({s['stopped']} of {s['seeds']} stopped: Zeno)" if s.get("stopped") else "")
         lines.append(
             f"| {s['family']} | {s['n']} | {s['horizon_s']:g} s | {s['rule']} "
             f"| {_fmt(s['messages_per_agent_s'])} | {'-' if sav is None or s['rule'] == 'et' else f'{100 * sav:.1f} %'} "
             f"| {_fmt(s['events_per_agent_s'])} | {_fmt(s['settling_5pct_D0_s'])} "
-            f"| {_fmt(s['D_final'])}{' (diverged)' if s['diverged'] else ''} "
+            f"| {_fmt(s['D_final'])}{note} "
             f"| {_fmt(s['wall_per_virtual_s'])} | {_fmt(s['events_per_wall_s'])} |")
     return "\n".join(lines)
 
@@ -267,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--csv", default="docs/figures/scaling.csv", help="the medians")
     ap.add_argument("--figure", default="docs/figures/scaling.png")
     ap.add_argument("--keep-logs", action="store_true")
+    ap.add_argument("--add", metavar="JSON", action="append", default=[],
+                    help="start from the rows of an earlier study's --json (e.g. other sizes or seeds)")
     ap.add_argument("--big", metavar="SCENARIO:RULE:HORIZON",
                     help="only one run of a built-in, e.g. regular1000:st:0.01 (wall, events/s, "
                          "peak RSS against the capacity estimate)")
@@ -276,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from orchestrator.sweep import parse_seeds
 
-    sizes = [int(x) for x in args.sizes.split(",")]
+    sizes = [int(x) for x in args.sizes.split(",") if x]
     families = args.families.split(",")
     rules = args.rules.split(",")
     out = Path(args.out)
@@ -290,20 +313,23 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     seeds = parse_seeds(args.seeds)
     horizons = _horizons(args.horizon, sizes, args.default_horizon)
-    all_runs: list[dict] = []
-    summary: list[dict] = []
     started = time.perf_counter()
+    all_runs: list[dict] = []
+    for earlier in args.add:
+        all_runs += json.loads(Path(earlier).read_text())["runs"]
+    if not sizes:   # --sizes "": only the table, figure and files of the --add studies
+        _write(args, all_runs, started)
     for n in sizes:
         for family in families:
-            runs, summ = run_size(family, n, horizons[n], rules, seeds, args.jobs, out, args.keep_logs)
+            runs, _ = run_size(family, n, horizons[n], rules, seeds, args.jobs, out, args.keep_logs)
             all_runs += runs
-            summary += summ
-            _write(args, all_runs, summary, started)   # after every size: a partial study is kept
-    print(markdown(summary))
+            _write(args, all_runs, started)   # after every size: a partial study is kept
+    print(markdown(summarise(all_runs)))
     return 0
 
 
-def _write(args: argparse.Namespace, runs: list[dict], summary: list[dict], started: float) -> None:
+def _write(args: argparse.Namespace, runs: list[dict], started: float) -> None:
+    summary = summarise(runs)
     meta = {"command": " ".join(sys.argv), "wall_s": time.perf_counter() - started,
             "load_average": os.getloadavg(), "cpus": os.cpu_count(),
             "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
