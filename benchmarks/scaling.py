@@ -182,23 +182,27 @@ def figure(summary: list[dict], path: Path) -> Path:
     colours = {"st": "tab:blue", "et": "tab:red", "predict": "tab:green"}
     styles = {"regular": "-o", "ws": "--s"}
     fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    horizons = sorted({s["horizon_s"] for s in summary},
+                      key=lambda h: -sum(s["horizon_s"] == h for s in summary))
     for ax, (key, title) in zip(axes.flat, panels):
         for family in sorted({s["family"] for s in summary}):
             for rule in sorted({s["rule"] for s in summary}):
-                pts = sorted((s["n"], s[key]) for s in summary
-                             if s["family"] == family and s["rule"] == rule and s[key])
-                if pts:
-                    ax.plot(*zip(*pts), styles.get(family, "-x"), color=colours.get(rule),
-                            label=f"{rule}, {family}")
+                for h in horizons:   # the horizon of most rows in full, the others faint
+                    pts = sorted((s["n"], s[key]) for s in summary if s["family"] == family
+                                 and s["rule"] == rule and s["horizon_s"] == h and s[key])
+                    if pts:
+                        main = h == horizons[0]
+                        ax.plot(*zip(*pts), styles.get(family, "-x"), color=colours.get(rule),
+                                alpha=1.0 if main else 0.45, lw=1.6 if main else 1.0,
+                                label=f"{rule}, {family}, {h:g} s")
         ax.set_xscale("log", base=2)
         ax.set_yscale("log")
         ax.set_xlabel("agents N")
         ax.set_title(title, fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
-    axes.flat[0].legend(fontsize=8)
-    hs = sorted({(s["n"], s["horizon_s"]) for s in summary})
-    fig.suptitle("Scaling, in-process (horizon per N: " + ", ".join(f"{n}: {h:g} s" for n, h in hs)
-                 + "; medians over seeds)", fontsize=10)
+    axes.flat[0].legend(fontsize=7, ncol=2)
+    fig.suptitle("Scaling, in-process, gains auto; horizons " + ", ".join(f"{h:g} s" for h in horizons)
+                 + " (faint); medians over seeds", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
