@@ -6,6 +6,10 @@ observer transient makes the events crowd, over Zenoh (up to the largest ``--siz
 with ``--full``) and in-process: wall time and cost per event against N. Beside it,
 ``scale.events`` (from section (b)) says how the time grows with the number of events: together
 they tell whether the wall time grows with the events or with N as such.
+
+``bench --against-n SIZES`` (:func:`against_n`, instead of the sections) runs a family of constant
+degree, random 6-regular graphs of regular256's agents (:func:`regular_scenario`), in-process at
+each N: a cost per event that grows with N there is the simulator's, not the graph's.
 """
 
 from __future__ import annotations
