@@ -16,6 +16,7 @@ import queue
 import signal
 import sys
 import threading
+import time
 from typing import Callable
 
 from . import keys, wire
@@ -34,6 +35,8 @@ def _setup_logging() -> None:
 
 #: How often an idle agent checks that its router is still there (wall clock, never the model).
 ROUTER_CHECK_S = 0.5
+#: How long an agent at Init waits for its neighbour queriers to match (`ZenohNet.prepare`).
+MATCH_S = 5.0
 
 
 class ZenohNet:
@@ -94,14 +97,33 @@ class ZenohNet:
         return out
 
     def _querier(self, j: int):
-        """The declared querier of neighbour j's state, made at the first query (a `session.get`
-        declares and drops one per call). No consolidation: a reply is handed over as it comes."""
+        """The declared querier of neighbour j's state (a `session.get` declares and drops one per
+        call), made by `prepare` at Init, or at the first query to j. No consolidation: a reply
+        is handed over as it comes."""
         q = self._queriers.get(j)
         if q is None:
             q = self._queriers[j] = self.session.declare_querier(
                 keys.key(self.run, j, "state"), timeout=self.timeout,
                 consolidation=self._zenoh.ConsolidationMode.NONE)
         return q
+
+    def prepare(self, neighbours: tuple[int, ...], limit: float = MATCH_S) -> None:
+        """At Init: declare the querier of every neighbour and wait (up to ``limit`` s) until each
+        one matches its neighbour's queryable. A client's querier learns its routes from the
+        router's answer to the interest it declares; a query sent before that answer has come
+        ends at once with no reply (which read as "did not answer within 7 s" at t = 0). Waiting
+        here, before Init is answered, puts that wait in the start-up, not in an event. A
+        querier still unmatched after ``limit`` is logged and left: its first query says if
+        the neighbour is really not there."""
+        queriers = {j: self._querier(j) for j in neighbours}
+        deadline = time.monotonic() + limit
+        waiting = [j for j, q in queriers.items() if not q.matching_status]
+        while waiting and time.monotonic() < deadline:
+            time.sleep(0.002)
+            waiting = [j for j in waiting if not queriers[j].matching_status]
+        if waiting:
+            log.warning(f"agent {self.id}: no route yet to the state of neighbours {waiting} "
+                        f"after {limit:g} s")
 
     def _pick(self, j: int, query: wire.StateQuery, query_nbytes: int, answers: list[bytes],
               out: dict[int, Answer], at_ns: int | None = None) -> None:
@@ -325,8 +347,11 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 had_core = rt.core is not None
                 reply = rt.handle(payload)
-                if not had_core and rt.core is not None and rt.core.mode != "scheduled":
-                    net.subscribe(rt.core.neighbour_ids)
+                if not had_core and rt.core is not None:
+                    if rt.core.mode == "scheduled":   # its events query the neighbours
+                        net.prepare(rt.core.neighbour_ids)
+                    else:
+                        net.subscribe(rt.core.neighbour_ids)
                 trace.mark("c2", agent_id)
                 query.reply(query.key_expr, reply)
                 trace.mark("c3", agent_id)

@@ -194,6 +194,7 @@ class ZenohSwarm(Swarm):
                                    f"{self.start_timeout} s")
                 self._alive_cond.wait(min(left, 0.1))
             self._started = True
+        self._match_queriers(ids, deadline)
         # Init imports scipy in every agent at once: allow it the start-up time, not a step's.
         init = {c.agent_id: wire.Init(self.run_id, c.to_wire()).encode() for c in configs}
         self.submit(init, "Init", timeout=max(self.timeout, 30.0))
@@ -370,6 +371,21 @@ class ZenohSwarm(Swarm):
                 keys.key(self.run_id, i, "ctl"), timeout=self.timeout,
                 consolidation=zenoh.ConsolidationMode.NONE)
         return q
+
+    def _match_queriers(self, ids: Collection[int], deadline: float) -> None:
+        """Declare the command querier of every agent and wait until each matches its agent's
+        queryable (declared before its token, so this is short). A client session's querier
+        (``connect``) learns its routes from the router's answer to its interest; a command sent
+        before that ends at once with no reply. An embedded router's querier matches at once."""
+        queriers = {i: self._querier(i) for i in ids}
+        waiting = sorted(i for i, q in queriers.items() if not q.matching_status)
+        while waiting:
+            self._check_procs("start-up")
+            if time.monotonic() > deadline:
+                raise RunError(f"no route to the command queryables of agents {waiting} within "
+                               f"{self.start_timeout} s of start-up")
+            time.sleep(0.002)
+            waiting = [i for i in waiting if not queriers[i].matching_status]
 
     def _unanswered(self, i: int, p: _Pending) -> None:
         """Agent i's query ended without a valid report: raise why."""
