@@ -34,18 +34,19 @@ SERIES = ("grant_rtt_us", "grant_rtt_callback_us", "client_rtt_us", "fanout3_us"
 
 
 # --------------------------------------------------------------------------- helper processes
-def echo_main(endpoint: str, key: str, token: str) -> int:
+def echo_main(endpoint: str, key: str, token: str, profile: str = "default") -> int:
     """An echo client: replies to every query on ``key`` with its payload, at once (in the
-    callback); declares ``token`` last, then lives until its stdin closes."""
+    callback); declares ``token`` last, then lives until its stdin closes. ``profile``: the
+    session settings of `.hop.PROFILES` (section (h))."""
     import zenoh
 
-    from agent import zenoh_config
+    from .hop import session_conf
 
     def on_query(query: Any) -> None:
         with query:
             query.reply(query.key_expr, query.payload.to_bytes() if query.payload is not None else b"")
 
-    with zenoh.open(zenoh_config.load("agent", connect=endpoint)) as session:
+    with zenoh.open(session_conf("agent", endpoint, profile)) as session:
         q = session.declare_queryable(key, on_query)
         tok = session.liveliness().declare_token(token)
         try:
