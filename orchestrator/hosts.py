@@ -244,19 +244,25 @@ class Host:
         self._wake.set()
 
     def serve(self) -> int:
-        session = open_client(self.connect, self.start_timeout, self.env,
-                              cancelled=lambda: self.signum is not None)
+        # The launcher first: its imports (numpy, scipy, zenoh: ~0.5 s idle, 1.5 s loaded) go on
+        # in its own process while this one connects, instead of after.
+        launcher: Launcher | None = Launcher(self.env, self.start_timeout, on_gone=lambda _: self._wake.set())
+        try:
+            session = open_client(self.connect, self.start_timeout, self.env,
+                                  cancelled=lambda: self.signum is not None)
+        except BaseException:
+            launcher.close()
+            raise
         if session is None:
+            launcher.close()
             return self._interrupted()
-        token = launcher = None
+        token = None
         failure: str | None = None
         try:
             token = session.liveliness().declare_token(keys.host(self.run_id, self.name, self.agents))
-            launcher = Launcher(self.env, self.start_timeout, on_gone=lambda _: self._wake.set())
-            for i in self.agents:
-                if self.signum is not None:
-                    break
-                self.procs[i] = launcher.spawn(i, self.connect, self.run_id, self.timeout)
+            if self.signum is None:
+                self.procs.update(launcher.spawn_many(list(self.agents), self.connect, self.run_id,
+                                                      self.timeout))
             if self.procs:
                 log.info(f"host {self.name}: agents {format_ids(self.procs)} of run {self.run_id} started "
                          f"(pids {', '.join(str(p.pid) for p in self.procs.values())}), connected "

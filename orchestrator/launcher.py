@@ -142,6 +142,29 @@ class Launcher:
                 self._cond.wait(0.1)
             return LaunchedAgent(self, self._pids[agent_id])
 
+    def spawn_many(self, agents: list[int], endpoint: str, run: str, timeout: float) -> dict[int, "LaunchedAgent"]:
+        """`spawn` for several agents, the requests written at once: the launcher forks them
+        back to back instead of one per round trip (a start-up of 64 agents on a loaded machine
+        waited for 64 wake-ups of each end in turn)."""
+        assert self._p.stdin is not None
+        with self._cond:
+            for i in agents:
+                self._pids.pop(i, None)
+        try:
+            self._p.stdin.write("".join(f"spawn {i} {endpoint} {run} {timeout!r}\n" for i in agents))
+            self._p.stdin.flush()
+        except (BrokenPipeError, OSError) as exc:
+            raise RunError(f"the agent launcher is gone ({exc})") from None
+        deadline = time.monotonic() + self.start_timeout
+        with self._cond:
+            while not all(i in self._pids for i in agents):
+                if self._ready is None or time.monotonic() > deadline:
+                    missing = [i for i in agents if i not in self._pids]
+                    raise RunError(f"the agent launcher did not start agents {missing[:8]} "
+                                   f"(launcher exit code {self._p.poll()})")
+                self._cond.wait(0.1)
+            return {i: LaunchedAgent(self, self._pids[i]) for i in agents}
+
     def wait_exit(self, pid: int, timeout: float | None) -> int | None:
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._cond:

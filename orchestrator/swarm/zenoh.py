@@ -170,19 +170,16 @@ class ZenohSwarm(Swarm):
                         f"--run {self.run_id} --id I --timeout {agent_timeout:g}\nfor I in 1..{len(configs)}, "
                         f"or those of a host with\n  python -m orchestrator host --connect {self.endpoint} "
                         f"--run {self.run_id} --agents 1-{len(configs)} --timeout {agent_timeout:g}")
-        for cfg in configs:
-            if self.launcher == "none":
-                continue
-            if self._launcher is not None:
-                self.procs[cfg.agent_id] = self._launcher.spawn(cfg.agent_id, str(self.endpoint), self.run_id,
-                                                                agent_timeout)
-            else:
-                # Own session (process group): a Ctrl-C in the terminal reaches the orchestrator
-                # only, which then stops the agents and finishes the log.
-                self.procs[cfg.agent_id] = subprocess.Popen(
-                    [sys.executable, "-m", "agent", "--connect", str(self.endpoint), "--run", self.run_id,
-                     "--id", str(cfg.agent_id), "--timeout", repr(agent_timeout)],
-                    stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        if self._launcher is not None:   # forked back to back (one request each, written at once)
+            self.procs.update(self._launcher.spawn_many([c.agent_id for c in configs], str(self.endpoint),
+                                                        self.run_id, agent_timeout))
+        for cfg in configs if self.launcher == "exec" else ():
+            # Own session (process group): a Ctrl-C in the terminal reaches the orchestrator
+            # only, which then stops the agents and finishes the log.
+            self.procs[cfg.agent_id] = subprocess.Popen(
+                [sys.executable, "-m", "agent", "--connect", str(self.endpoint), "--run", self.run_id,
+                 "--id", str(cfg.agent_id), "--timeout", repr(agent_timeout)],
+                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
         ids = {c.agent_id for c in configs}
         deadline = time.monotonic() + self.start_timeout
         with self._alive_cond:
