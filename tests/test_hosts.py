@@ -12,15 +12,12 @@ are skipped, saying why. The others (credentials, the launcher killed) run anywh
 from __future__ import annotations
 
 import os
-import random
 import secrets
-import shutil
 import signal
 import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -28,6 +25,7 @@ import pytest
 from agent import credentials
 from agent.records import agent_topics
 from orchestrator import hosts, log as logread, simulation
+from orchestrator.bench import hosts as hostbench, netns
 from orchestrator.errors import ScenarioError
 from orchestrator.simulation import RunOptions
 
@@ -69,112 +67,35 @@ def wait_until(cond, limit: float, what: str, step: float = 0.02) -> float:
     return time.monotonic() - t0
 
 
-@dataclass
-class Host:
-    """A namespace standing in for a host: its veth pair and the /30 between them."""
-
-    ns: str
-    outer: str      # the veth end in the test's namespace
-    inner: str      # the end inside the namespace
-    outer_ip: str
-    inner_ip: str
-
-
-class Net:
-    """``n`` namespaces, each joined to this one by a veth pair (see the module's docstring)."""
-
-    def __init__(self, n: int) -> None:
-        self.tag = secrets.token_hex(3)
-        used = _run(["ip", "-4", "addr"]).stdout + _run(["ip", "-4", "route"]).stdout
-        free = [x for x in range(256) if f"10.213.{x}." not in used]
-        if not free:
-            pytest.skip("no free 10.213.X.0/24 for the test's namespaces")
-        self.subnet = random.choice(free)
-        self.hosts: list[Host] = []
-        try:
-            for k in range(1, n + 1):
-                h = Host(f"fcs-{self.tag}-h{k}", f"fcs{self.tag}o{k}", f"fcs{self.tag}i{k}",
-                         f"10.213.{self.subnet}.{4 * k - 3}", f"10.213.{self.subnet}.{4 * k - 2}")
-                _run(["ip", "netns", "add", h.ns])
-                self.hosts.append(h)
-                _run(["ip", "link", "add", h.outer, "type", "veth", "peer", "name", h.inner])
-                _run(["ip", "link", "set", h.inner, "netns", h.ns])
-                _run(["ip", "addr", "add", f"{h.outer_ip}/30", "dev", h.outer])
-                _run(["ip", "link", "set", h.outer, "up"])
-                _run(["ip", "-n", h.ns, "addr", "add", f"{h.inner_ip}/30", "dev", h.inner])
-                _run(["ip", "-n", h.ns, "link", "set", h.inner, "up"])
-                _run(["ip", "-n", h.ns, "link", "set", "lo", "up"])
-                # the test's /24 only (its other veths' addresses), through this host's veth
-                _run(["ip", "-n", h.ns, "route", "add", f"10.213.{self.subnet}.0/24", "via", h.outer_ip])
-        except BaseException:
-            self.close()
-            raise
-
-    @property
-    def router_ip(self) -> str:
-        """Where the orchestrator or router listens: the test's end of host 1's veth (so host 1 is
-        never the one cut off)."""
-        return self.hosts[0].outer_ip
-
-    def start(self, host: Host, args: list[str], log: Path, env: dict | None = None) -> subprocess.Popen:
-        """``python ARGS`` in ``host``'s namespace (``ip netns exec`` execs it: same pid)."""
-        f = open(log, "w")
-        try:
-            return subprocess.Popen(["ip", "netns", "exec", host.ns, sys.executable, *args], cwd=ROOT,
-                                    stdin=subprocess.DEVNULL, stdout=f, stderr=subprocess.STDOUT, env=env)
-        finally:
-            f.close()
-
-    def pids(self, host: Host) -> list[int]:
-        r = _run(["ip", "netns", "pids", host.ns], check=False)
-        return [int(p) for p in r.stdout.split()]
-
-    def cut(self, host: Host) -> None:
-        _run(["ip", "link", "set", host.outer, "down"])
-
-    def close(self) -> None:
-        """Kill what still runs in the namespaces (by pid), delete them and their veths."""
-        for h in self.hosts:
-            for pid in self.pids(h):
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except OSError:
-                    pass
-        for h in self.hosts:
-            deadline = time.monotonic() + 5
-            while any(alive(p) for p in self.pids(h)) and time.monotonic() < deadline:
-                time.sleep(0.05)
-            _run(["ip", "netns", "del", h.ns], check=False)
-            _run(["ip", "link", "del", h.outer], check=False)  # gone with the namespace, normally
-        self.hosts.clear()
-
-
-def _netns_unavailable() -> str | None:
-    if sys.platform != "linux":
-        return "network namespaces are Linux only"
-    if shutil.which("ip") is None:
-        return "no `ip` command (iproute2) to create network namespaces"
-    if os.geteuid() != 0:
-        return "creating network namespaces needs root"
-    probe = f"fcs-probe-{secrets.token_hex(3)}"
-    r = _run(["ip", "netns", "add", probe], check=False)
-    if r.returncode != 0:
-        return f"`ip netns add` failed: {r.stderr.strip()}"
-    _run(["ip", "netns", "del", probe], check=False)
-    return None
+Host = netns.Host
+Net = netns.Net
+_netns_unavailable = netns.unavailable
 
 
 @pytest.fixture
 def net(request):
     """Three namespaces standing in for hosts, removed at the end whatever happens."""
+    yield from _namespaces(3)
+
+
+def _namespaces(k: int):
     reason = _netns_unavailable()
     if reason is not None:
         pytest.skip(reason)
-    n = Net(3)
+    try:
+        n = Net(k)
+    except netns.NetnsUnavailable as exc:
+        pytest.skip(str(exc))
     try:
         yield n
     finally:
         n.close()
+
+
+@pytest.fixture
+def net4():
+    """Four namespaces standing in for hosts, removed at the end whatever happens."""
+    yield from _namespaces(4)
 
 
 @pytest.fixture(scope="module")
@@ -292,6 +213,45 @@ def test_two_hosts_give_the_in_process_events(net, reference, tmp_path) -> None:
     assert raw_messages(log) == raw_messages(reference)
     assert logread.metadata(log)["run_info"]["completed"] is True
     assert net.pids(h1) == [] and net.pids(h2) == []   # each host command left nothing behind
+
+
+@pytest.mark.slow   # 16 s of CPU (all processes): over 20 s on 2 cores; 23-44 s at load average 18
+@pytest.mark.timeout(300)
+def test_64_agents_on_four_hosts_started_at_once_give_the_in_process_log(net4, tmp_path) -> None:
+    """The start-up storm, smaller: 64 agents of the regular family (random 6-regular graph,
+    seed 0) on 4 hosts, each host's 16 started by one `host` command, all four launched at once
+    into the orchestrator's router (`orchestrator.bench.hosts`, as benchmarks/hosts256.py runs
+    256). Every agent comes up, no host command says anything but that its agents started and
+    were done, and the log's content (topic, log time, publish time, payload of every message)
+    is the in-process run's."""
+    from orchestrator.design import design
+
+    sc = hostbench.family("regular256", 64, 0.0005)
+    assert sc.name == "regular64" and sc.n_agents == 64 and sc.graph.degrees() == (6.0,) * 64
+    dz = design(sc)
+    ref = hostbench.inprocess_run(sc, dz, "st", tmp_path / "inprocess.mcap")
+    row = hostbench.hosts_run(sc, dz, "st", net4, 4, tmp_path)
+    assert row["ranges"] == [(1, 16), (17, 32), (33, 48), (49, 64)]
+    assert row["host_codes"] == [0, 0, 0, 0] and row["problems"] == []
+    assert row["agents_measured"] == 64
+    assert row["events"] == ref["events"] and row["messages"] == ref["messages"]
+    assert row["digest"] == ref["digest"]
+    assert logread.metadata(tmp_path / "regular64_st_4hosts.mcap")["run_info"]["completed"] is True
+    assert 0 < row["tokens_s"] <= row["ready_s"] and row["pss_mib"]["median"] <= row["rss_mib"]["median"]
+    logs = [(tmp_path / f"host{k}.log").read_text() for k in (1, 2, 3, 4)]
+    assert all(f"agents {', '.join(str(i) for i in range(lo, hi + 1))} done" in text
+               for text, (lo, hi) in zip(logs, row["ranges"])), logs
+    assert all(net4.pids(h) == [] for h in net4.hosts)
+    print(f"\n64 agents on 4 hosts: ready {row['ready_s']:.2f} s, loop {row['loop_s']:.2f} s "
+          f"({row['events']} events), PSS {row['pss_mib']['median']:.1f} MiB / agent")
+
+
+def test_agents_split_over_hosts_in_contiguous_ranges() -> None:
+    assert hostbench.split(256, 4) == [(1, 64), (65, 128), (129, 192), (193, 256)]
+    assert hostbench.split(10, 3) == [(1, 3), (4, 7), (8, 10)]
+    assert hostbench.split(5, 1) == [(1, 5)]
+    with pytest.raises(hostbench.BenchError, match="expected 1 <= hosts <= agents"):
+        hostbench.split(3, 4)
 
 
 @pytest.mark.timeout(120)
