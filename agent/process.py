@@ -39,6 +39,49 @@ ROUTER_CHECK_S = 0.5
 MATCH_S = 5.0
 
 
+def wait_matching(queriers: dict[int, object], limit: float,
+                  check: Callable[[], None] | None = None) -> list[int]:
+    """Wait up to ``limit`` s until every querier matches a queryable (its matching status),
+    told by matching listeners rather than by polling (256 agents polling at once slowed the
+    start-up they wait in). ``check()`` runs every 0.1 s meanwhile (it may raise). Returns the
+    keys of the queriers that still match nothing."""
+    import zenoh
+
+    cond = threading.Condition()
+    matched: set[int] = set()
+
+    def on_status(j: int, status) -> None:
+        if status.matching:
+            with cond:
+                matched.add(j)
+                cond.notify_all()
+
+    listeners = []
+    try:
+        for j, q in queriers.items():
+            listeners.append(q.declare_matching_listener(  # type: ignore[attr-defined]
+                zenoh.handlers.Callback(lambda st, j=j: on_status(j, st), indirect=False)))
+            if q.matching_status:  # type: ignore[attr-defined]
+                with cond:
+                    matched.add(j)
+        deadline = time.monotonic() + limit
+        with cond:
+            while not matched >= queriers.keys():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                cond.wait(min(left, 0.1))
+                if check is not None:
+                    check()
+            return sorted(set(queriers) - matched)
+    finally:
+        for listener in listeners:
+            try:
+                listener.undeclare()
+            except Exception:  # noqa: BLE001 - the session may be closing
+                pass
+
+
 class ZenohNet:
     """`agent.core.Net` over a Zenoh session: one ``get`` per neighbour, issued together.
 
@@ -115,12 +158,7 @@ class ZenohNet:
         here, before Init is answered, puts that wait in the start-up, not in an event. A
         querier still unmatched after ``limit`` is logged and left: its first query says if
         the neighbour is really not there."""
-        queriers = {j: self._querier(j) for j in neighbours}
-        deadline = time.monotonic() + limit
-        waiting = [j for j, q in queriers.items() if not q.matching_status]
-        while waiting and time.monotonic() < deadline:
-            time.sleep(0.002)
-            waiting = [j for j in waiting if not queriers[j].matching_status]
+        waiting = wait_matching({j: self._querier(j) for j in neighbours}, limit)
         if waiting:
             log.warning(f"agent {self.id}: no route yet to the state of neighbours {waiting} "
                         f"after {limit:g} s")

@@ -374,15 +374,13 @@ class ZenohSwarm(Swarm):
         queryable (declared before its token, so this is short). A client session's querier
         (``connect``) learns its routes from the router's answer to its interest; a command sent
         before that ends at once with no reply. An embedded router's querier matches at once."""
-        queriers = {i: self._querier(i) for i in ids}
-        waiting = sorted(i for i, q in queriers.items() if not q.matching_status)
-        while waiting:
-            self._check_procs("start-up")
-            if time.monotonic() > deadline:
-                raise RunError(f"no route to the command queryables of agents {waiting} within "
-                               f"{self.start_timeout} s of start-up")
-            time.sleep(0.002)
-            waiting = [i for i in waiting if not queriers[i].matching_status]
+        from agent.process import wait_matching
+
+        waiting = wait_matching({i: self._querier(i) for i in ids}, max(0.0, deadline - time.monotonic()),
+                                check=lambda: self._check_procs("start-up"))
+        if waiting:
+            raise RunError(f"no route to the command queryables of agents {waiting} within "
+                           f"{self.start_timeout} s of start-up")
 
     def _unanswered(self, i: int, p: _Pending) -> None:
         """Agent i's query ended without a valid report: raise why."""
