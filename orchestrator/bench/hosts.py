@@ -108,6 +108,7 @@ def hosts_run(sc: Scenario, dz: Design, rule: str, net: Net, n_hosts: int, out_d
     """One run of ``sc`` with its agents on the first ``n_hosts`` namespaces of ``net`` (see the
     module's docstring). Every process it starts is gone when it returns, also on error."""
     from .. import simulation
+    from ..errors import RunError
     from ..swarm import ZenohSwarm
 
     if len(net.hosts) < n_hosts:
@@ -168,8 +169,18 @@ def hosts_run(sc: Scenario, dz: Design, rule: str, net: Net, n_hosts: int, out_d
     quiet.setLevel(logging.ERROR)   # the "start each agent with ..." hint of launch none
     path = out_dir / f"{sc.name}_{rule}_{n_hosts}hosts.mcap"
     try:
-        res = simulation.run(sc, dz, rule, swarm, simulation.RunOptions(path=path, progress=False,
-                                                                       on_start=on_start))
+        try:
+            res = simulation.run(sc, dz, rule, swarm, simulation.RunOptions(path=path, progress=False,
+                                                                           on_start=on_start))
+        except RunError as exc:   # with what the host commands said about it
+            for p in procs:
+                try:
+                    p.wait(10)
+                except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: killed below
+                    pass
+            said = [f"host {h + 1}: {ln}" for h, f in enumerate(logs) if f.exists()
+                    for ln in f.read_text().splitlines() if any(w in ln for w in PROBLEMS)]
+            raise BenchError(f"{exc}; the host commands said: {' | '.join(said[:12]) or 'nothing'}") from None
         codes = []
         for p in procs:
             try:
