@@ -39,6 +39,12 @@ ROUTER_CHECK_S = 0.5
 MATCH_S = 5.0
 
 
+def _matching(status) -> bool:
+    """A matching status as a bool: zenoh 1.10 gives a `MatchingStatus` (always truthy), its
+    stub says bool."""
+    return bool(getattr(status, "matching", status))
+
+
 def wait_matching(queriers: dict[int, object], limit: float,
                   check: Callable[[], None] | None = None) -> list[int]:
     """Wait up to ``limit`` s until every querier matches a queryable (its matching status),
@@ -51,7 +57,7 @@ def wait_matching(queriers: dict[int, object], limit: float,
     matched: set[int] = set()
 
     def on_status(j: int, status) -> None:
-        if status.matching:
+        if _matching(status):
             with cond:
                 matched.add(j)
                 cond.notify_all()
@@ -61,7 +67,7 @@ def wait_matching(queriers: dict[int, object], limit: float,
         for j, q in queriers.items():
             listeners.append(q.declare_matching_listener(  # type: ignore[attr-defined]
                 zenoh.handlers.Callback(lambda st, j=j: on_status(j, st), indirect=False)))
-            if q.matching_status:  # type: ignore[attr-defined]
+            if _matching(q.matching_status):  # type: ignore[attr-defined]
                 with cond:
                     matched.add(j)
         deadline = time.monotonic() + limit

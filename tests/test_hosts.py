@@ -575,3 +575,34 @@ def test_a_router_on_a_busy_port_fails_with_one_line(local_router) -> None:
     assert r.returncode == 1, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
     assert f"cannot open the Zenoh router on {endpoint}" in r.stderr
+
+
+def test_a_querier_is_waited_for_until_it_has_a_route(local_router) -> None:
+    """`agent.process.wait_matching` (what an agent does at Init with its neighbours' queriers):
+    a querier of a key nobody serves still matches nothing after the wait; once a client
+    declares the queryable, the wait ends with every querier matched, and the first query
+    after it gets its reply (a client's querier that had no route yet ended a query at once
+    with none)."""
+    import zenoh
+
+    from agent import zenoh_config
+    from agent.process import wait_matching
+
+    endpoint, _ = local_router
+    key = f"cosim/wm{secrets.token_hex(3)}/1/state"
+    with zenoh.open(zenoh_config.load("agent", connect=endpoint)) as asking, \
+            zenoh.open(zenoh_config.load("agent", connect=endpoint)) as serving:
+        querier = asking.declare_querier(key, timeout=5.0)
+        checks: list[int] = []
+        assert wait_matching({1: querier}, 0.3, check=lambda: checks.append(1)) == [1]
+        assert checks                                   # the check ran while it waited
+        def answer(query) -> None:
+            with query:
+                query.reply(key, b"x")
+
+        queryable = serving.declare_queryable(key, answer)
+        assert wait_matching({1: querier}, 30.0) == []
+        assert querier.matching_status.matching is True
+        assert [r.ok.payload.to_bytes() for r in querier.get()] == [b"x"]
+        queryable.undeclare()
+        querier.undeclare()

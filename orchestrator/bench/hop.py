@@ -79,7 +79,7 @@ class Sender:
 
     def wait_matching(self, timeout: float = 10.0) -> None:
         deadline = time.monotonic() + timeout
-        while self.queriers and not all(q.matching_status for q in self.queriers):
+        while self.queriers and not all(q.matching_status.matching for q in self.queriers):
             if time.monotonic() > deadline:
                 raise BenchError(f"queriers of {self.keys} found no queryable within {timeout} s")
             time.sleep(0.01)
