@@ -2,9 +2,9 @@
 same scenario in-process; needs root (``ip netns``). The namespaces are created here and removed
 at the end, even on failure (orchestrator/bench/netns.py); every process started is stopped.
 
-    sudo python benchmarks/hosts256.py                                # ws256, 4 hosts, 0.005 s
-    sudo python benchmarks/hosts256.py --scenario regular256 --horizon 0.002
-    sudo python benchmarks/hosts256.py --agents 64 --sweep 1,2,4      # wall per virtual s, events/s
+    sudo python benchmarks/hosts256.py                        # regular256, 4 hosts, 0.002 s
+    sudo python benchmarks/hosts256.py --sweep 1,2,4          # wall per virtual s, events/s
+    sudo python benchmarks/hosts256.py --agents 64 --horizon 0.0005 --keep /tmp/h64
     sudo python benchmarks/hosts256.py --json > hosts256.json
 
 Prints: the time from launching the host commands (all at once: the start-up storm) to every
@@ -12,7 +12,8 @@ agent ready, with its phases; the loop's wall time, events/s and wall time per v
 PSS and RSS per agent process (median, max); whether the log's content is the in-process run's
 (yes/no, with both digests); and whatever the host commands printed that looks like a problem.
 With ``--sweep``, the same run for each number of hosts. Exit status 0 when every run was
-identical to in-process and free of problems.
+identical to in-process and free of problems. ws256 is no family for this under st: it stops on
+the Zeno watch at 4 us of virtual time, at a point over Zenoh that the records thread decides.
 """
 
 from __future__ import annotations
@@ -56,11 +57,13 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
-    p.add_argument("--scenario", default="regular256", help="built-in family (default regular256; ws256 under st goes Zeno at 4 us)")
+    p.add_argument("--scenario", default="regular256",
+                   help="built-in family (default regular256; ws256 under st goes Zeno at 4 us)")
     p.add_argument("--agents", type=int, default=None, help="resize the family's graph to N agents")
     p.add_argument("--hosts", type=int, default=4, help="namespaces (default 4)")
-    p.add_argument("--horizon", type=float, default=0.002, help="virtual seconds (default 0.002: 5141 events on regular256)")
-    p.add_argument("--rule", default="st")
+    p.add_argument("--horizon", type=float, default=0.002,
+                   help="virtual seconds (default 0.002: 5141 events on regular256)")
+    p.add_argument("--rule", default="st", help="trigger rule (default st)")
     p.add_argument("--sweep", default=None, metavar="K,K,..",
                    help="run for each number of hosts (e.g. 1,2,4) instead of --hosts alone")
     p.add_argument("--json", action="store_true", help="print the results as JSON")

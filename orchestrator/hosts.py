@@ -411,6 +411,11 @@ class HostDirectory:
             name = self._host_of.get(agent)
             return set(self._members.get(name, ())) if name is not None else set()
 
+    def present(self) -> int:
+        """How many host commands' tokens are there now."""
+        with self._lock:
+            return len(self._present)
+
     def undeclare(self) -> None:
         self._sub.undeclare()
 

@@ -142,7 +142,8 @@ class Launcher:
                 self._cond.wait(0.1)
             return LaunchedAgent(self, self._pids[agent_id])
 
-    def spawn_many(self, agents: list[int], endpoint: str, run: str, timeout: float) -> dict[int, "LaunchedAgent"]:
+    def spawn_many(self, agents: list[int], endpoint: str, run: str,
+                   timeout: float) -> dict[int, "LaunchedAgent"]:
         """`spawn` for several agents, the requests written at once: the launcher forks them
         back to back instead of one per round trip (a start-up of 64 agents on a loaded machine
         waited for 64 wake-ups of each end in turn)."""

@@ -222,6 +222,6 @@ def format_hop(h: dict[str, Any]) -> list[str]:
 if __name__ == "__main__":  # pragma: no cover - a quick look: python -m orchestrator.bench.hop
     from .common import settings
 
-    res = measure(Context(settings(samples=int(sys.argv[1]) if len(sys.argv) > 1 else 300), None,  # type: ignore[arg-type]
-                          lambda m: print(m, file=sys.stderr)))
+    cfg = settings(samples=int(sys.argv[1]) if len(sys.argv) > 1 else 300)
+    res = measure(Context(cfg, None, lambda m: print(m, file=sys.stderr)))  # type: ignore[arg-type]
     print("\n".join(format_hop(res)))

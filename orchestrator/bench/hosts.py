@@ -92,10 +92,13 @@ def inprocess_run(sc: Scenario, dz: Design, rule: str, out: Path) -> dict[str, A
     from .. import simulation
 
     marks: dict[str, float] = {}
+
+    def on_start(_swarm: Any) -> None:
+        marks["ready"] = time.perf_counter()
+
     t0 = time.perf_counter()
     res = simulation.run(sc, dz, rule, simulation.make_swarm("inprocess", sc.n_agents),
-                         simulation.RunOptions(path=out, progress=False,
-                                               on_start=lambda s: marks.setdefault("ready", time.perf_counter())))
+                         simulation.RunOptions(path=out, progress=False, on_start=on_start))
     loop = time.perf_counter() - marks["ready"]
     events = res.total_triggers + sc.n_agents
     return {"digest": content_digest(out), "events": events, "messages": res.total_messages,
@@ -139,7 +142,7 @@ def hosts_run(sc: Scenario, dz: Design, rule: str, net: Net, n_hosts: int, out_d
         def _watch_hosts(self) -> None:
             while "hosts" not in marks and "end" not in marks:
                 d = self._hostdir
-                if d is not None and len(d._present) >= n_hosts:
+                if d is not None and d.present() >= n_hosts:
                     marks["hosts"] = time.perf_counter()
                 time.sleep(0.005)
 
