@@ -16,6 +16,7 @@ import queue
 import signal
 import sys
 import threading
+import time
 from typing import Callable
 
 from . import keys, wire
@@ -34,6 +35,57 @@ def _setup_logging() -> None:
 
 #: How often an idle agent checks that its router is still there (wall clock, never the model).
 ROUTER_CHECK_S = 0.5
+#: How long an agent at Init waits for its neighbour queriers to match (`ZenohNet.prepare`).
+MATCH_S = 5.0
+
+
+def _matching(status) -> bool:
+    """A matching status as a bool: zenoh 1.10 gives a `MatchingStatus` (always truthy), its
+    stub says bool."""
+    return bool(getattr(status, "matching", status))
+
+
+def wait_matching(queriers: dict[int, object], limit: float,
+                  check: Callable[[], None] | None = None) -> list[int]:
+    """Wait up to ``limit`` s until every querier matches a queryable (its matching status),
+    told by matching listeners rather than by polling (256 agents polling at once slowed the
+    start-up they wait in). ``check()`` runs every 0.1 s meanwhile (it may raise). Returns the
+    keys of the queriers that still match nothing."""
+    import zenoh
+
+    cond = threading.Condition()
+    matched: set[int] = set()
+
+    def on_status(j: int, status) -> None:
+        if _matching(status):
+            with cond:
+                matched.add(j)
+                cond.notify_all()
+
+    listeners = []
+    try:
+        for j, q in queriers.items():
+            listeners.append(q.declare_matching_listener(  # type: ignore[attr-defined]
+                zenoh.handlers.Callback(lambda st, j=j: on_status(j, st), indirect=False)))
+            if _matching(q.matching_status):  # type: ignore[attr-defined]
+                with cond:
+                    matched.add(j)
+        deadline = time.monotonic() + limit
+        with cond:
+            while not matched >= queriers.keys():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                cond.wait(min(left, 0.1))
+                if check is not None:
+                    check()
+            return sorted(set(queriers) - matched)
+    finally:
+        for listener in listeners:
+            try:
+                listener.undeclare()
+            except Exception:  # noqa: BLE001 - the session may be closing
+                pass
 
 
 class ZenohNet:
@@ -94,14 +146,28 @@ class ZenohNet:
         return out
 
     def _querier(self, j: int):
-        """The declared querier of neighbour j's state, made at the first query (a `session.get`
-        declares and drops one per call). No consolidation: a reply is handed over as it comes."""
+        """The declared querier of neighbour j's state (a `session.get` declares and drops one per
+        call), made by `prepare` at Init, or at the first query to j. No consolidation: a reply
+        is handed over as it comes."""
         q = self._queriers.get(j)
         if q is None:
             q = self._queriers[j] = self.session.declare_querier(
                 keys.key(self.run, j, "state"), timeout=self.timeout,
                 consolidation=self._zenoh.ConsolidationMode.NONE)
         return q
+
+    def prepare(self, neighbours: tuple[int, ...], limit: float = MATCH_S) -> None:
+        """At Init: declare the querier of every neighbour and wait (up to ``limit`` s) until each
+        one matches its neighbour's queryable. A client's querier learns its routes from the
+        router's answer to the interest it declares; a query sent before that answer has come
+        ends at once with no reply (which read as "did not answer within 7 s" at t = 0). Waiting
+        here, before Init is answered, puts that wait in the start-up, not in an event. A
+        querier still unmatched after ``limit`` is logged and left: its first query says if
+        the neighbour is really not there."""
+        waiting = wait_matching({j: self._querier(j) for j in neighbours}, limit)
+        if waiting:
+            log.warning(f"agent {self.id}: no route yet to the state of neighbours {waiting} "
+                        f"after {limit:g} s")
 
     def _pick(self, j: int, query: wire.StateQuery, query_nbytes: int, answers: list[bytes],
               out: dict[int, Answer], at_ns: int | None = None) -> None:
@@ -325,8 +391,11 @@ def _serve(connect: str, run: str, agent_id: int, timeout: float) -> int:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 had_core = rt.core is not None
                 reply = rt.handle(payload)
-                if not had_core and rt.core is not None and rt.core.mode != "scheduled":
-                    net.subscribe(rt.core.neighbour_ids)
+                if not had_core and rt.core is not None:
+                    if rt.core.mode == "scheduled":   # its events query the neighbours
+                        net.prepare(rt.core.neighbour_ids)
+                    else:
+                        net.subscribe(rt.core.neighbour_ids)
                 trace.mark("c2", agent_id)
                 query.reply(query.key_expr, reply)
                 trace.mark("c3", agent_id)

@@ -170,19 +170,16 @@ class ZenohSwarm(Swarm):
                         f"--run {self.run_id} --id I --timeout {agent_timeout:g}\nfor I in 1..{len(configs)}, "
                         f"or those of a host with\n  python -m orchestrator host --connect {self.endpoint} "
                         f"--run {self.run_id} --agents 1-{len(configs)} --timeout {agent_timeout:g}")
-        for cfg in configs:
-            if self.launcher == "none":
-                continue
-            if self._launcher is not None:
-                self.procs[cfg.agent_id] = self._launcher.spawn(cfg.agent_id, str(self.endpoint), self.run_id,
-                                                                agent_timeout)
-            else:
-                # Own session (process group): a Ctrl-C in the terminal reaches the orchestrator
-                # only, which then stops the agents and finishes the log.
-                self.procs[cfg.agent_id] = subprocess.Popen(
-                    [sys.executable, "-m", "agent", "--connect", str(self.endpoint), "--run", self.run_id,
-                     "--id", str(cfg.agent_id), "--timeout", repr(agent_timeout)],
-                    stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        if self._launcher is not None:   # forked back to back (one request each, written at once)
+            self.procs.update(self._launcher.spawn_many([c.agent_id for c in configs], str(self.endpoint),
+                                                        self.run_id, agent_timeout))
+        for cfg in configs if self.launcher == "exec" else ():
+            # Own session (process group): a Ctrl-C in the terminal reaches the orchestrator
+            # only, which then stops the agents and finishes the log.
+            self.procs[cfg.agent_id] = subprocess.Popen(
+                [sys.executable, "-m", "agent", "--connect", str(self.endpoint), "--run", self.run_id,
+                 "--id", str(cfg.agent_id), "--timeout", repr(agent_timeout)],
+                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
         ids = {c.agent_id for c in configs}
         deadline = time.monotonic() + self.start_timeout
         with self._alive_cond:
@@ -194,6 +191,7 @@ class ZenohSwarm(Swarm):
                                    f"{self.start_timeout} s")
                 self._alive_cond.wait(min(left, 0.1))
             self._started = True
+        self._match_queriers(ids, deadline)
         # Init imports scipy in every agent at once: allow it the start-up time, not a step's.
         init = {c.agent_id: wire.Init(self.run_id, c.to_wire()).encode() for c in configs}
         self.submit(init, "Init", timeout=max(self.timeout, 30.0))
@@ -370,6 +368,19 @@ class ZenohSwarm(Swarm):
                 keys.key(self.run_id, i, "ctl"), timeout=self.timeout,
                 consolidation=zenoh.ConsolidationMode.NONE)
         return q
+
+    def _match_queriers(self, ids: Collection[int], deadline: float) -> None:
+        """Declare the command querier of every agent and wait until each matches its agent's
+        queryable (declared before its token, so this is short). A client session's querier
+        (``connect``) learns its routes from the router's answer to its interest; a command sent
+        before that ends at once with no reply. An embedded router's querier matches at once."""
+        from agent.process import wait_matching
+
+        waiting = wait_matching({i: self._querier(i) for i in ids}, max(0.0, deadline - time.monotonic()),
+                                check=lambda: self._check_procs("start-up"))
+        if waiting:
+            raise RunError(f"no route to the command queryables of agents {waiting} within "
+                           f"{self.start_timeout} s of start-up")
 
     def _unanswered(self, i: int, p: _Pending) -> None:
         """Agent i's query ended without a valid report: raise why."""
