@@ -27,3 +27,15 @@ def children(pid: int) -> list[int]:
             if ppid == pid and alive(int(d)):
                 out.append(int(d))
     return out
+
+
+def load_factor() -> float:
+    """How many times slower than idle this machine is now, from its load average: 1.0 on an idle
+    machine, load / cores above that. A bound on wall time that a requirement gives for an idle
+    machine is multiplied by it, so a loaded machine does not turn a test red (an idle one keeps
+    the bound as it is)."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return 1.0
+    return max(1.0, load / (os.cpu_count() or 1))

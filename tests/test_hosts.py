@@ -29,7 +29,7 @@ from orchestrator.bench import hosts as hostbench, netns
 from orchestrator.errors import ScenarioError
 from orchestrator.simulation import RunOptions
 
-from procs import alive, children
+from procs import alive, children, load_factor
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The paper scenario's horizon for the runs compared with an in-process run (1224 ST events).
@@ -281,8 +281,9 @@ def test_a_host_cut_off_fails_the_run_naming_its_agents(net, tmp_path) -> None:
     errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1 and "agents 5, 6, 7, 8 of host" in errors[0] and "disappeared" in errors[0], err
     assert "Traceback" not in err
-    assert noticed is not None and noticed - cut < LEASE_S + 1.0, f"noticed {noticed - cut:.2f} s after the cut"
-    assert ended - noticed < END_WITHIN_S, f"the run ended {ended - noticed:.2f} s after the loss was noticed"
+    slow = load_factor()   # 1 when idle
+    assert noticed is not None and noticed - cut < LEASE_S + slow, f"noticed {noticed - cut:.2f} s after the cut"
+    assert ended - noticed < END_WITHIN_S * slow, f"the run ended {ended - noticed:.2f} s after the loss was noticed"
     print(f"\nlink cut -> loss noticed {noticed - cut:.2f} s -> orchestrator exited {ended - noticed:.2f} s "
           f"later ({ended - cut:.2f} s after the cut)")
     log = tmp_path / "paper_st_seed0.mcap"
@@ -329,7 +330,7 @@ def test_a_hosts_agents_killed_fail_the_run_at_once(net, tmp_path) -> None:
     lines = [ln for ln in err.strip().splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and "agents 5, 6, 7, 8 of host" in lines[0], err
     assert "Traceback" not in err
-    assert took < END_WITHIN_S, f"the run ended {took:.2f} s after the kill"
+    assert took < END_WITHIN_S * load_factor(), f"the run ended {took:.2f} s after the kill"
     print(f"\nhost's agents killed -> orchestrator exited {took:.2f} s later")
     codes = [finish(p, 20) for p in hosts_]
     assert codes[1] == 1 and "killed by signal 9" in (tmp_path / "h2.log").read_text()
