@@ -15,12 +15,16 @@ EXAMPLES = """examples:
       --param network.loss=0,0.05,0.2 --seeds 0-4 --jobs 0 -o network.png
   python -m orchestrator sweep --rules st,et --seeds 0-4 --jobs 0 --find-boundary network.delay
   python -m orchestrator sweep --rules st --find-boundary network.loss --param network.delay=1e-3,5e-3
+  python -m orchestrator sweep --rules st,et --seeds 0-99 --executor tls://10.0.0.1:8786 --certs pki
+  python -m orchestrator sweep --rules st,et --seeds 0-9 --executor dask://127.0.0.1:8786
 
 Each combination (parameter values x seed x rule) is one run with its own MCAP log in --out;
 logs (and a figure) that exist already are refused unless --overwrite is given.
 viol(13) counts the recording-grid samples of /agent_<i>/state with e_norm > mu_e p_norm.
 --find-boundary NAME bisects, per rule and seed (and fixed --param values), the value of NAME
 where the run stops settling (D within 5 % of D(0) to the horizon, not diverged), to +-5 %.
+--executor runs the cells on a Dask cluster started with `dask scheduler` and `dask worker`
+(see the README, "Sweeps on a cluster"); the table and the logs' content are those of the local pool.
 A rule defined outside `agent`: name its module in $FORMATION_COSIM_RULES (see the README).
 """
 
@@ -74,6 +78,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "exit 2, naming the file, before any run starts)")
     s.add_argument("--no-progress", action="store_true",
                    help="no progress (default: a bar on a terminal, else a line per 10%% of the runs)")
+    c = s.add_argument_group("on a cluster", "the runs on a Dask cluster instead of local processes")
+    c.add_argument("--executor", default=None, metavar="ADDRESS",
+                   help="where the runs go: local (default: the local pool of --jobs processes), "
+                        "tls://HOST:PORT (a Dask scheduler over TLS, with --certs) or "
+                        "dask://HOST:PORT (plain tcp: 127.0.0.1 only, unless --insecure); the "
+                        "logs come back to --out here")
+    c.add_argument("--certs", default=None, metavar="DIR",
+                   help="the certificate directory of the cluster (python -m orchestrator certs "
+                        "DIR --names scheduler,worker1,worker2,client): this client presents "
+                        "DIR/client.pem and accepts only peers signed by DIR/ca.pem")
+    c.add_argument("--cert-name", default="client", metavar="NAME",
+                   help="this client's certificate in --certs (default: client)")
+    c.add_argument("--insecure", action="store_true",
+                   help="accept a plain tcp dask:// cluster off the loopback (no encryption, and "
+                        "anyone who reaches the scheduler may run code on its workers)")
     b = s.add_argument_group("boundary search", "instead of a grid: where each run stops settling")
     b.add_argument("--find-boundary", default=None, metavar="NAME",
                    help="bisect NAME per rule and seed (and fixed --param values) to where the run "
@@ -94,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
     from .. import sweep
     from ..errors import ScenarioError
     from ..outpaths import output_dir, output_file
+    from ..certs import CertError
+    from ..sweep.cluster import executor_for
 
     rules = [r.strip() for r in args.rules.split(",") if r.strip()]
     seeds = sweep.parse_seeds(args.seeds)
@@ -102,7 +123,15 @@ def run(args: argparse.Namespace) -> int:
         name, values = sweep.parse_param(p)
         params[name] = values
     if args.find_boundary is not None:
+        if args.executor not in (None, "local"):
+            raise ScenarioError([("--executor", args.executor, "expected local with "
+                                  "--find-boundary (its probes run in the local pool)")], "--executor")
         return _boundary(args, rules, seeds, params)
+    try:
+        executor = executor_for(args.executor, args.jobs, args.certs, args.cert_name, args.insecure)
+    except CertError as exc:  # a missing or foreign certificate is bad input, as a bad flag is
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     args.out = args.out or "logs/sweep"
     output_dir(args.out, "--out", "the MCAP logs")
     if args.figure:  # checked now, not after the runs
@@ -111,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         sw = sweep.run_sweep(args.scenario, rules, seeds, params, horizon=args.horizon,
                              transport=args.transport, out_dir=args.out,
                              progress=False if args.no_progress else None, jobs=args.jobs,
-                             overwrite=args.overwrite)
+                             overwrite=args.overwrite, executor=executor)
     except ScenarioError as exc:  # a bad --horizon is the option's problem
         if args.horizon is not None and any(f == "run.horizon" for f, _, _ in exc.problems):
             raise ScenarioError([("--horizon" if f == "run.horizon" else f, v, e)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 from ..errors import ScenarioError
 from ..outpaths import output_dir, refuse_existing
 from .execute import fork_available, run_cells
+from .executor import Executor
 from .plan import Cell, plan_cells
 from .results import Sweep, SweepRow
 
@@ -29,7 +30,7 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
               params: dict[str, list[float]] | None = None, *, horizon: float | None = None,
               transport: str = "inprocess", out_dir: str | Path = "logs/sweep",
               progress: bool | None = None, on_row: Callable[[SweepRow], None] | None = None,
-              jobs: int = 1, overwrite: bool = True) -> Sweep:
+              jobs: int = 1, overwrite: bool = True, executor: Executor | None = None) -> Sweep:
     """Run every (parameters, seed, rule) combination of a scenario; returns the `Sweep`.
 
     Logs go to ``out_dir`` as ``<scenario>_<rule>_seed<N>[_<param>-<value>...].mcap``; with
@@ -39,6 +40,9 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
     processes (one per core is what a run can use); the rows, their order and the logs are the
     same as with ``jobs = 1``. ``progress``: None shows it on stderr (a bar on a terminal, else
     a line per 10 % of the runs, `orchestrator.progress.Progress`), False not at all.
+    ``executor`` (an `orchestrator.sweep.executor.Executor`, e.g. a Dask cluster's,
+    `orchestrator.sweep.cluster.executor_for`) runs the cells instead of the local pool; the rows
+    come back in cell order all the same.
     """
     from agent.rules import param_problems
 
@@ -75,7 +79,8 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
         if bar is not None:
             bar.set_postfix_str(f"{cell.rule} seed {cell.seed}{cell.shown_params}")
 
-    rows = run_cells(cells, jobs, show)
+    rows = (run_cells(cells, jobs, show) if executor is None
+            else _in_order(cells, executor.run(cells, lambda k: show(cells[k]))))
     try:
         for row in rows:
             sw.rows.append(row)
@@ -88,3 +93,24 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
         if bar is not None:
             bar.close()
     return sw
+
+
+def _in_order(cells: Sequence[Cell], outcomes) -> Iterator[SweepRow]:
+    """The rows of an executor's ``outcomes`` in cell order (each as soon as the ones before it
+    are in); `RunError` naming the cell whose run failed. Closing it closes ``outcomes``."""
+    from ..errors import RunError
+
+    done: dict[int, SweepRow] = {}
+    emitted = 0
+    try:
+        for o in outcomes:
+            if not o.ok:
+                c = cells[o.index]
+                raise RunError(f"run {c.rule}, seed {c.seed}{c.shown_params} ({c.path}) on "
+                               f"{o.where}: {o.error}")
+            done[o.index] = o.row
+            while emitted in done:
+                yield done.pop(emitted)
+                emitted += 1
+    finally:
+        outcomes.close()
