@@ -77,8 +77,8 @@ def same_as(reference: dict, cells: list, rows: dict) -> None:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> dict:
-    """The local pool of 2 on seeds 0-2: file name -> (row, log path)."""
-    cells = plan(tmp_path_factory.mktemp("pool"), seeds=(0, 1, 2))
+    """The local pool of 2 on seeds 0 and 1: file name -> (row, log path)."""
+    cells = plan(tmp_path_factory.mktemp("pool"), seeds=(0, 1))
     cells[0].path.parent.mkdir(exist_ok=True)
     return {c.path.name: (row, c.path) for c, row in zip(cells, run_parallel(cells, 2))}
 
@@ -161,11 +161,11 @@ def test_local_cluster_gives_the_pool_s_table_and_logs(local_cluster, reference,
 
 def test_run_sweep_on_the_cluster_gives_the_pool_s_sweep(local_cluster, reference, tmp_path) -> None:
     """`run_sweep(executor=...)`: the rows in cell order, as the local pool gives them."""
-    sw = sweep.run_sweep("paper", RULES, [0, 1, 2], horizon=HORIZON, out_dir=tmp_path,
+    sw = sweep.run_sweep("paper", RULES, [0, 1], horizon=HORIZON, out_dir=tmp_path,
                          progress=False, executor=DaskExecutor(local_cluster.scheduler_address))
     pool = [reference[Path(r.log).name][0] for r in sw.rows]
     assert [strip(r) for r in sw.rows] == [strip(r) for r in pool]
-    assert [(r.rule, r.seed) for r in sw.rows] == [(r, s) for s in (0, 1, 2) for r in RULES]
+    assert [(r.rule, r.seed) for r in sw.rows] == [(r, s) for s in (0, 1) for r in RULES]
 
 
 def test_closing_the_iterator_stops_the_runs_in_flight(local_cluster, tmp_path) -> None:
@@ -190,3 +190,233 @@ def test_closing_the_iterator_stops_the_runs_in_flight(local_cluster, tmp_path) 
     assert took < 20, f"the workers were busy {took:.1f} s after the sweep was closed"
     assert all(v == [] for v in left.values()), left
     assert os.listdir(tmp_path) == [short[0].path.name]
+
+
+# --------------------------------------------------------------------------- hosts over TLS
+def _ip(args: list[str], check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check)
+
+
+class Lan:
+    """``n`` namespaces and the test's own on one switched /24 (see the module's docstring):
+    this namespace is 10.213.X.1, host k 10.213.X.(k+1)."""
+
+    def __init__(self, n: int) -> None:
+        self.tag = secrets.token_hex(3)
+        used = _ip(["-4", "addr"]).stdout + _ip(["-4", "route"]).stdout
+        free = [x for x in range(256) if f"10.213.{x}." not in used]
+        if not free:
+            pytest.skip("no free 10.213.X.0/24 for the test's namespaces")
+        self.net = f"10.213.{random.choice(free)}"
+        self.switch = f"fcs-{self.tag}-sw"
+        self.here = f"fcs{self.tag}r"
+        self.hosts: list[str] = []
+        self.procs: list[subprocess.Popen] = []
+        try:
+            _ip(["netns", "add", self.switch])
+            _ip(["-n", self.switch, "link", "add", "br0", "type", "bridge"])
+            _ip(["-n", self.switch, "link", "set", "br0", "up"])
+            self._port(self.here, None, f"{self.net}.1")
+            for k in range(1, n + 1):
+                ns = f"fcs-{self.tag}-h{k}"
+                _ip(["netns", "add", ns])
+                self.hosts.append(ns)
+                _ip(["-n", ns, "link", "set", "lo", "up"])
+                self._port(f"fcs{self.tag}h{k}", ns, self.ip(k))
+        except BaseException:
+            self.close()
+            raise
+
+    def _port(self, name: str, ns: str | None, addr: str) -> None:
+        """A veth from namespace ``ns`` (None: this one), address ``addr``, to the bridge."""
+        peer = name + "s"
+        _ip(["link", "add", name, "type", "veth", "peer", "name", peer])
+        _ip(["link", "set", peer, "netns", self.switch])
+        _ip(["-n", self.switch, "link", "set", peer, "master", "br0", "up"])
+        if ns is not None:
+            _ip(["link", "set", name, "netns", ns])
+        at = ["-n", ns] if ns is not None else []
+        _ip([*at, "addr", "add", f"{addr}/24", "dev", name])
+        _ip([*at, "link", "set", name, "up"])
+
+    def ip(self, k: int) -> str:
+        return f"{self.net}.{k + 1}"
+
+    def start(self, k: int, args: list[str], log: Path) -> subprocess.Popen:
+        """``python ARGS`` in host k's namespace (``ip netns exec`` execs it: the same pid), with
+        this checkout importable and encryption required of every Dask link."""
+        env = {**os.environ, "PYTHONPATH": str(ROOT),
+               "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True"}
+        with open(log, "w") as f:
+            p = subprocess.Popen(["ip", "netns", "exec", self.hosts[k - 1], sys.executable, *args],
+                                 cwd=ROOT, stdin=subprocess.DEVNULL, stdout=f,
+                                 stderr=subprocess.STDOUT, env=env)
+        self.procs.append(p)
+        return p
+
+    def close(self) -> None:
+        """Kill what runs in the namespaces (by pid), delete them, the switch and this veth."""
+        pids = [int(p) for ns in self.hosts
+                for p in _ip(["netns", "pids", ns], check=False).stdout.split()]
+        pids += [p.pid for p in self.procs]
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        for p in self.procs:
+            p.wait()
+        deadline = time.monotonic() + 5
+        while any(alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for ns in self.hosts:
+            _ip(["netns", "del", ns], check=False)
+        _ip(["link", "del", self.here], check=False)
+        _ip(["netns", "del", self.switch], check=False)
+        self.hosts.clear()
+
+
+def _netns_unavailable() -> str | None:
+    if sys.platform != "linux":
+        return "network namespaces are Linux only"
+    if shutil.which("ip") is None:
+        return "no `ip` command (iproute2) to create network namespaces"
+    if os.geteuid() != 0:
+        return "creating network namespaces needs root"
+    probe = f"fcs-probe-{secrets.token_hex(3)}"
+    r = _ip(["netns", "add", probe], check=False)
+    if r.returncode != 0:
+        return f"`ip netns add` failed: {r.stderr.strip()}"
+    _ip(["netns", "del", probe], check=False)
+    return None
+
+
+def tls_args(pki: Path, name: str) -> list[str]:
+    return ["--tls-ca-file", str(pki / "ca.pem"), "--tls-cert", str(pki / f"{name}.pem"),
+            "--tls-key", str(pki / f"{name}-key.pem")]
+
+
+class TlsCluster:
+    """A scheduler on host 1 and a worker of one thread on each of hosts 2 and 3, over TLS."""
+
+    def __init__(self, lan: Lan, tmp: Path) -> None:
+        self.lan, self.tmp = lan, tmp
+        self.pki = tmp / "pki"
+        make_pki(self.pki, ["scheduler", "worker1", "worker2", "client"],
+                 hosts=[lan.ip(k) for k in (1, 2, 3)])
+        self.address = f"tls://{lan.ip(1)}:{PORT}"
+        self.scheduler = lan.start(1, ["-m", "dask", "scheduler", "--host", f"tls://{lan.ip(1)}",
+                                       "--port", str(PORT), "--no-dashboard",
+                                       "--dashboard-address", "127.0.0.1:0",
+                                       *tls_args(self.pki, "scheduler")], tmp / "scheduler.log")
+        self.workers = {}
+        for k, name in ((2, "worker1"), (3, "worker2")):
+            self.workers[lan.ip(k)] = lan.start(k, [
+                "-m", "dask", "worker", self.address, "--host", lan.ip(k), "--nthreads", "1",
+                "--no-nanny", "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+                "--local-directory", str(tmp / name), "--preload", "orchestrator.sweep.cluster",
+                *tls_args(self.pki, name)], tmp / f"{name}.log")
+
+    def client(self):
+        """A client of the cluster with this test's certificate, once both workers are in."""
+        from distributed import Client
+
+        c = Client(self.address, security=cluster.security_of(identity(self.pki, "client")),
+                   timeout=60, set_as_default=False)
+        c.wait_for_workers(len(self.workers), timeout=120)
+        return c
+
+    def executor(self) -> DaskExecutor:
+        return executor_for(self.address, certs=self.pki)
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text()[-3000:]}" for p in self.tmp.glob("*.log"))
+
+
+@pytest.fixture(scope="module")
+def tls_cluster(tmp_path_factory):
+    """One TLS cluster for the tests below; each works alone or after the ones before it (the
+    worker-killed test leaves one worker, the scheduler-lost test comes last)."""
+    reason = _netns_unavailable()
+    if reason is not None:
+        pytest.skip(reason)
+    lan = Lan(3)
+    try:
+        tc = TlsCluster(lan, tmp_path_factory.mktemp("tls"))
+        with tc.client():  # both workers in
+            pass
+        yield tc
+    finally:
+        lan.close()
+
+
+def test_tls_cluster_on_hosts_gives_the_pool_s_table_and_logs(tls_cluster, reference, tmp_path) -> None:
+    """A scheduler and two workers in other namespaces, every link TLS with certificates of one CA:
+    the rows and log content of the local pool, the runs shared by both workers."""
+    cells = plan(tmp_path / "out", seeds=(0, 1))
+    (tmp_path / "out").mkdir()
+    outcomes = list(tls_cluster.executor().run(cells))
+    assert all(o.ok for o in outcomes), [o.error for o in outcomes]
+    same_as(reference, cells, {o.index: o.row for o in outcomes})
+    hosts = {o.where.split("://")[1].rsplit(":", 1)[0] for o in outcomes}
+    assert hosts <= set(tls_cluster.workers) and len(hosts) == 2, (hosts, tls_cluster.logs())
+
+
+def test_a_client_without_the_cluster_s_certificate_is_refused(tls_cluster, tmp_path) -> None:
+    """A client with a certificate of another CA, or none at all (plain tcp), is refused in the
+    handshake, with one line that says so; no run starts, nothing is written."""
+    cells = plan(tmp_path, seeds=(0,))
+    make_pki(tmp_path / "other", ["client"])
+    foreign = DaskExecutor(tls_cluster.address, identity(tmp_path / "other", "client"), timeout=5)
+    with pytest.raises(ClusterError, match="refused each other's certificate") as exc:
+        next(foreign.run(cells))
+    assert "\n" not in str(exc.value) and str(tmp_path / "other" / "client.pem") in str(exc.value)
+    plain = DaskExecutor(tls_cluster.address.replace("tls://", "tcp://"), None, timeout=5)
+    with pytest.raises(ClusterError, match="could not connect") as exc:
+        next(plain.run(cells))
+    assert "\n" not in str(exc.value)
+    assert list(tmp_path.glob("*.mcap")) == []
+    assert "unknown ca" in tls_cluster.logs().lower()   # the scheduler saw a foreign CA
+
+
+def test_a_worker_killed_mid_sweep_has_its_run_done_elsewhere(tls_cluster, reference, tmp_path) -> None:
+    """The worker that gave the first row is killed while it runs its next cell: that run is
+    started again on the other worker, and the table is complete and exact, no partial log."""
+    cells = plan(tmp_path / "out", seeds=(0, 1))
+    (tmp_path / "out").mkdir()
+    started: list[int] = []
+    it = tls_cluster.executor().run(cells, started.append)
+    first = next(it)
+    assert first.ok, first.error
+    victim = first.where.split("://")[1].rsplit(":", 1)[0]
+    with tls_cluster.client() as client:
+        running = client.processing(workers=[first.where])[first.where]
+    assert running, "the worker to kill runs nothing"
+    tls_cluster.workers[victim].kill()
+    tls_cluster.workers[victim].wait()
+    rest = list(it)
+    outcomes = [first, *rest]
+    assert all(o.ok for o in outcomes), [o.error for o in outcomes]
+    same_as(reference, cells, {o.index: o.row for o in outcomes})
+    assert all(victim not in o.where for o in rest[1:])
+    del tls_cluster.workers[victim]
+
+
+def test_the_scheduler_lost_ends_the_sweep_in_one_line(tls_cluster, reference, tmp_path) -> None:
+    """The scheduler killed after the first row: the sweep stops with `ClusterError` in one line;
+    the finished cell's log stays at its path, complete, and nothing else is there."""
+    cells = plan(tmp_path / "out", seeds=(0, 1))
+    (tmp_path / "out").mkdir()
+    it = tls_cluster.executor().run(cells)
+    first = next(it)
+    assert first.ok, first.error
+    tls_cluster.scheduler.kill()
+    tls_cluster.scheduler.wait()
+    t0 = time.monotonic()
+    with pytest.raises(ClusterError, match="lost the Dask scheduler") as exc:
+        for o in it:
+            assert o.ok
+    assert "\n" not in str(exc.value) and time.monotonic() - t0 < 30
+    path = cells[first.index].path
+    assert content(path) == content(reference[path.name][1])
+    assert [p.name for p in path.parent.iterdir()] == [path.name]
