@@ -1,9 +1,8 @@
 """Sweeps on a Dask cluster (`orchestrator.sweep.cluster`): the same table and log content as the
 local pool, who may join (TLS certificates of one CA), a worker killed mid-sweep, the scheduler lost.
 
-The TLS tests stand in for hosts with network namespaces joined by a bridge (`Lan`: a namespace
-holding the bridge, one veth from it to each host's namespace and one to the test's own, one
-private 10.213.X.0/24; switched, so nothing is routed or forwarded). The scheduler runs in host 1,
+The TLS tests stand in for hosts with network namespaces joined by a bridge (tests/lan.py: one
+private 10.213.X.0/24, switched, so nothing is routed or forwarded). The scheduler runs in host 1,
 a worker in each of hosts 2 and 3 (``dask scheduler`` / ``dask worker`` under ``ip netns exec``),
 the client here. Everything is killed by pid and deleted at the end, even on failure. They need
 root and iproute2, else they are skipped saying why.
@@ -13,12 +12,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import random
-import secrets
-import shutil
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -33,14 +26,12 @@ from orchestrator.sweep.cluster import ClusterError, DaskExecutor, executor_for
 from orchestrator.sweep.execute import run_parallel
 from orchestrator.sweep.plan import plan_cells
 
-from procs import alive
+from lan import Lan, LanUnavailable, TlsCluster, netns_unavailable
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The paper scenario's horizon of every run here (about 0.3-1 s of wall time each).
 HORIZON = 0.02
 RULES = ["st", "et"]
-#: Where the scheduler listens in its own namespace (nothing else is there).
-PORT = 8786
 
 
 # --------------------------------------------------------------------------- helpers
@@ -168,6 +159,25 @@ def test_run_sweep_on_the_cluster_gives_the_pool_s_sweep(local_cluster, referenc
     assert [(r.rule, r.seed) for r in sw.rows] == [(r, s) for s in (0, 1) for r in RULES]
 
 
+def test_cli_sweep_on_the_cluster(local_cluster, reference, tmp_path, capsys) -> None:
+    """``sweep --executor dask://127.0.0.1:PORT --json``: the pool's rows, the logs at --out."""
+    import json
+
+    from orchestrator.cli import main
+
+    port = local_cluster.scheduler_address.rsplit(":", 1)[1]
+    rc = main(["sweep", "--rules", ",".join(RULES), "--seeds", "1", "--horizon", str(HORIZON),
+               "--executor", f"dask://127.0.0.1:{port}", "--json", "--out", str(tmp_path),
+               "--no-progress"])
+    assert rc == 0
+    runs = json.loads(capsys.readouterr().out)["runs"]
+    assert [Path(r["log"]).parent for r in runs] == [tmp_path] * 2
+    for r in runs:
+        ref_row, ref_path = reference[Path(r["log"]).name]
+        assert {k: v for k, v in r.items() if k not in ("wall_time_s", "log")} == strip(ref_row)
+        assert content(r["log"]) == content(ref_path)
+
+
 def test_closing_the_iterator_stops_the_runs_in_flight(local_cluster, tmp_path) -> None:
     """A short cell, then two of the whole paper horizon (a minute or so each here): closed after
     the short one's outcome, the long runs are interrupted on their workers (a worker's thread is
@@ -193,154 +203,17 @@ def test_closing_the_iterator_stops_the_runs_in_flight(local_cluster, tmp_path) 
 
 
 # --------------------------------------------------------------------------- hosts over TLS
-def _ip(args: list[str], check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check)
-
-
-class Lan:
-    """``n`` namespaces and the test's own on one switched /24 (see the module's docstring):
-    this namespace is 10.213.X.1, host k 10.213.X.(k+1)."""
-
-    def __init__(self, n: int) -> None:
-        self.tag = secrets.token_hex(3)
-        used = _ip(["-4", "addr"]).stdout + _ip(["-4", "route"]).stdout
-        free = [x for x in range(256) if f"10.213.{x}." not in used]
-        if not free:
-            pytest.skip("no free 10.213.X.0/24 for the test's namespaces")
-        self.net = f"10.213.{random.choice(free)}"
-        self.switch = f"fcs-{self.tag}-sw"
-        self.here = f"fcs{self.tag}r"
-        self.hosts: list[str] = []
-        self.procs: list[subprocess.Popen] = []
-        try:
-            _ip(["netns", "add", self.switch])
-            _ip(["-n", self.switch, "link", "add", "br0", "type", "bridge"])
-            _ip(["-n", self.switch, "link", "set", "br0", "up"])
-            self._port(self.here, None, f"{self.net}.1")
-            for k in range(1, n + 1):
-                ns = f"fcs-{self.tag}-h{k}"
-                _ip(["netns", "add", ns])
-                self.hosts.append(ns)
-                _ip(["-n", ns, "link", "set", "lo", "up"])
-                self._port(f"fcs{self.tag}h{k}", ns, self.ip(k))
-        except BaseException:
-            self.close()
-            raise
-
-    def _port(self, name: str, ns: str | None, addr: str) -> None:
-        """A veth from namespace ``ns`` (None: this one), address ``addr``, to the bridge."""
-        peer = name + "s"
-        _ip(["link", "add", name, "type", "veth", "peer", "name", peer])
-        _ip(["link", "set", peer, "netns", self.switch])
-        _ip(["-n", self.switch, "link", "set", peer, "master", "br0", "up"])
-        if ns is not None:
-            _ip(["link", "set", name, "netns", ns])
-        at = ["-n", ns] if ns is not None else []
-        _ip([*at, "addr", "add", f"{addr}/24", "dev", name])
-        _ip([*at, "link", "set", name, "up"])
-
-    def ip(self, k: int) -> str:
-        return f"{self.net}.{k + 1}"
-
-    def start(self, k: int, args: list[str], log: Path) -> subprocess.Popen:
-        """``python ARGS`` in host k's namespace (``ip netns exec`` execs it: the same pid), with
-        this checkout importable and encryption required of every Dask link."""
-        env = {**os.environ, "PYTHONPATH": str(ROOT),
-               "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True"}
-        with open(log, "w") as f:
-            p = subprocess.Popen(["ip", "netns", "exec", self.hosts[k - 1], sys.executable, *args],
-                                 cwd=ROOT, stdin=subprocess.DEVNULL, stdout=f,
-                                 stderr=subprocess.STDOUT, env=env)
-        self.procs.append(p)
-        return p
-
-    def close(self) -> None:
-        """Kill what runs in the namespaces (by pid), delete them, the switch and this veth."""
-        pids = [int(p) for ns in self.hosts
-                for p in _ip(["netns", "pids", ns], check=False).stdout.split()]
-        pids += [p.pid for p in self.procs]
-        for pid in pids:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
-        for p in self.procs:
-            p.wait()
-        deadline = time.monotonic() + 5
-        while any(alive(p) for p in pids) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        for ns in self.hosts:
-            _ip(["netns", "del", ns], check=False)
-        _ip(["link", "del", self.here], check=False)
-        _ip(["netns", "del", self.switch], check=False)
-        self.hosts.clear()
-
-
-def _netns_unavailable() -> str | None:
-    if sys.platform != "linux":
-        return "network namespaces are Linux only"
-    if shutil.which("ip") is None:
-        return "no `ip` command (iproute2) to create network namespaces"
-    if os.geteuid() != 0:
-        return "creating network namespaces needs root"
-    probe = f"fcs-probe-{secrets.token_hex(3)}"
-    r = _ip(["netns", "add", probe], check=False)
-    if r.returncode != 0:
-        return f"`ip netns add` failed: {r.stderr.strip()}"
-    _ip(["netns", "del", probe], check=False)
-    return None
-
-
-def tls_args(pki: Path, name: str) -> list[str]:
-    return ["--tls-ca-file", str(pki / "ca.pem"), "--tls-cert", str(pki / f"{name}.pem"),
-            "--tls-key", str(pki / f"{name}-key.pem")]
-
-
-class TlsCluster:
-    """A scheduler on host 1 and a worker of one thread on each of hosts 2 and 3, over TLS."""
-
-    def __init__(self, lan: Lan, tmp: Path) -> None:
-        self.lan, self.tmp = lan, tmp
-        self.pki = tmp / "pki"
-        make_pki(self.pki, ["scheduler", "worker1", "worker2", "client"],
-                 hosts=[lan.ip(k) for k in (1, 2, 3)])
-        self.address = f"tls://{lan.ip(1)}:{PORT}"
-        self.scheduler = lan.start(1, ["-m", "dask", "scheduler", "--host", f"tls://{lan.ip(1)}",
-                                       "--port", str(PORT), "--no-dashboard",
-                                       "--dashboard-address", "127.0.0.1:0",
-                                       *tls_args(self.pki, "scheduler")], tmp / "scheduler.log")
-        self.workers = {}
-        for k, name in ((2, "worker1"), (3, "worker2")):
-            self.workers[lan.ip(k)] = lan.start(k, [
-                "-m", "dask", "worker", self.address, "--host", lan.ip(k), "--nthreads", "1",
-                "--no-nanny", "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
-                "--local-directory", str(tmp / name), "--preload", "orchestrator.sweep.cluster",
-                *tls_args(self.pki, name)], tmp / f"{name}.log")
-
-    def client(self):
-        """A client of the cluster with this test's certificate, once both workers are in."""
-        from distributed import Client
-
-        c = Client(self.address, security=cluster.security_of(identity(self.pki, "client")),
-                   timeout=60, set_as_default=False)
-        c.wait_for_workers(len(self.workers), timeout=120)
-        return c
-
-    def executor(self) -> DaskExecutor:
-        return executor_for(self.address, certs=self.pki)
-
-    def logs(self) -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text()[-3000:]}" for p in self.tmp.glob("*.log"))
-
-
 @pytest.fixture(scope="module")
 def tls_cluster(tmp_path_factory):
     """One TLS cluster for the tests below; each works alone or after the ones before it (the
     worker-killed test leaves one worker, the scheduler-lost test comes last)."""
-    reason = _netns_unavailable()
+    reason = netns_unavailable()
     if reason is not None:
         pytest.skip(reason)
-    lan = Lan(3)
+    try:
+        lan = Lan(3)
+    except LanUnavailable as exc:
+        pytest.skip(str(exc))
     try:
         tc = TlsCluster(lan, tmp_path_factory.mktemp("tls"))
         with tc.client():  # both workers in
@@ -398,7 +271,7 @@ def test_a_worker_killed_mid_sweep_has_its_run_done_elsewhere(tls_cluster, refer
     outcomes = [first, *rest]
     assert all(o.ok for o in outcomes), [o.error for o in outcomes]
     same_as(reference, cells, {o.index: o.row for o in outcomes})
-    assert all(victim not in o.where for o in rest[1:])
+    assert rest and all(victim not in o.where for o in rest)
     del tls_cluster.workers[victim]
 
 
