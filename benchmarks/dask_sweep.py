@@ -65,7 +65,18 @@ def main(argv: list[str] | None = None) -> int:
     if why is not None:
         print(f"error: {why}", file=sys.stderr)
         return 2
-    base = load_scenario("paper", horizon=args.horizon)
+    import dataclasses
+    import signal
+
+    def stop(signum, _frame):  # the namespaces and processes removed on SIGTERM and SIGINT too
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    t0 = time.perf_counter()
+    planned = plan_cells(load_scenario("paper", horizon=args.horizon), [args.rule],
+                         list(range(args.runs)), {}, "inprocess", Path("."))
+    print(f"{args.runs} cells planned (a design each) in {time.perf_counter() - t0:.1f} s")
     from orchestrator.sweep.cluster import dask_setup
 
     dask_setup(None)  # the pool's forks inherit the imports a run needs, as the workers preload them
@@ -86,8 +97,7 @@ def main(argv: list[str] | None = None) -> int:
                 for kind in ("pool", "dask"):
                     out = tmp / f"{kind}{k}"
                     out.mkdir()
-                    cells = plan_cells(base, [args.rule], list(range(args.runs)), {}, "inprocess",
-                                       out)
+                    cells = [dataclasses.replace(c, path=out / c.path.name) for c in planned]
                     t = time.perf_counter()
                     if kind == "pool":
                         rows = list(run_parallel(cells, 2))

@@ -26,7 +26,7 @@ from orchestrator.sweep.cluster import ClusterError, DaskExecutor, executor_for
 from orchestrator.sweep.execute import run_parallel
 from orchestrator.sweep.plan import plan_cells
 
-from lan import Lan, LanUnavailable, TlsCluster, netns_unavailable
+from lan import Lan, LanUnavailable, TlsCluster, netns_unavailable, tls_args
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The paper scenario's horizon of every run here (about 0.3-1 s of wall time each).
@@ -250,6 +250,18 @@ def test_a_client_without_the_cluster_s_certificate_is_refused(tls_cluster, tmp_
     assert "\n" not in str(exc.value)
     assert list(tmp_path.glob("*.mcap")) == []
     assert "unknown ca" in tls_cluster.logs().lower()   # the scheduler saw a foreign CA
+    # a worker of the other CA does not join either: it gives up (exit 1) and the cluster is unchanged
+    make_pki(tmp_path / "other", ["worker9"])
+    intruder = tls_cluster.lan.start(3, [
+        "-m", "dask", "worker", tls_cluster.address, "--host", tls_cluster.lan.ip(3),
+        "--nthreads", "1", "--no-nanny", "--death-timeout", "5", "--no-dashboard",
+        "--dashboard-address", "127.0.0.1:0", "--local-directory", str(tmp_path / "w9"),
+        *tls_args(tmp_path / "other", "worker9")], tmp_path / "worker9.txt")
+    assert intruder.wait(timeout=120) != 0
+    with tls_cluster.client() as client:
+        hosts = [a.split("://")[1].rsplit(":", 1)[0] for a in client.scheduler_info()["workers"]]
+    assert sorted(hosts) == sorted(tls_cluster.workers)
+    assert "tls" in (tmp_path / "worker9.txt").read_text().lower()
 
 
 def test_a_worker_killed_mid_sweep_has_its_run_done_elsewhere(tls_cluster, reference, tmp_path) -> None:

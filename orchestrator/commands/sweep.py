@@ -82,7 +82,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--executor", default=None, metavar="ADDRESS",
                    help="where the runs go: local (default: the local pool of --jobs processes), "
                         "tls://HOST:PORT (a Dask scheduler over TLS, with --certs) or "
-                        "dask://HOST:PORT (plain tcp: 127.0.0.1 only, unless --insecure); the "
+                        "dask://HOST:PORT (plain tcp: the loopback only, unless --insecure); the "
                         "logs come back to --out here")
     c.add_argument("--certs", default=None, metavar="DIR",
                    help="the certificate directory of the cluster (python -m orchestrator certs "
