@@ -89,7 +89,8 @@ class Lan:
         """``python ARGS`` in host k's namespace (``ip netns exec`` execs it: the same pid), with
         this checkout importable and encryption required of every Dask link."""
         env = {**os.environ, "PYTHONPATH": str(ROOT),
-               "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True"}
+               "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True",
+               "DASK_TEMPORARY_DIRECTORY": str(log.parent)}  # Dask's scratch space beside the log
         with open(log, "w") as f:
             p = subprocess.Popen(["ip", "netns", "exec", self.hosts[k - 1], sys.executable, *args],
                                  cwd=ROOT, stdin=subprocess.DEVNULL, stdout=f,

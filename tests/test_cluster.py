@@ -127,13 +127,22 @@ def test_cli_refuses_plain_tcp_off_the_loopback_in_one_line(tmp_path, capsys) ->
 
 # --------------------------------------------------------------------------- a LocalCluster
 @pytest.fixture(scope="module")
-def local_cluster():
+def local_cluster(tmp_path_factory):
+    import dask
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address="127.0.0.1:0", worker_dashboard_address="127.0.0.1:0",
-                      silence_logs=40) as cl:
-        yield cl
+    import logging
+
+    scratch = str(tmp_path_factory.mktemp("dask"))  # Dask's scratch space, not /tmp's
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)  # its INFO lines as clients come and go are not this test's
+    with dask.config.set({"temporary-directory": scratch}):
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                          dashboard_address="127.0.0.1:0", worker_dashboard_address="127.0.0.1:0",
+                          local_directory=scratch, silence_logs=40) as cl:
+            yield cl
+    quiet.setLevel(level)
 
 
 def test_local_cluster_gives_the_pool_s_table_and_logs(local_cluster, reference, tmp_path) -> None:
