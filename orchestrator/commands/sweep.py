@@ -20,6 +20,8 @@ EXAMPLES = """examples:
   python -m orchestrator sweep --rules st,et --seeds 0-19 --jobs 0 --campaign campaigns/seeds
       # ten more seeds: the first ten are skipped
   python -c "from orchestrator import load_sweep; print(load_sweep('campaigns/seeds'))"
+  python -m orchestrator sweep --rules st,et --seeds 0-99 --executor tls://10.0.0.1:8786 --certs pki
+  python -m orchestrator sweep --rules st,et --seeds 0-9 --executor dask://127.0.0.1:8786
 
 Each combination (parameter values x seed x rule) is one run with its own MCAP log in --out;
 logs (and a figure) that exist already are refused unless --overwrite is given.
@@ -32,6 +34,8 @@ hash of its resolved scenario, rule, values, seed, transport and the versions th
 (this tool's, numpy's, scipy's, the BLAS kernel), so a changed scenario or version runs anew. A
 failed cell does not stop a campaign: it is recorded, the others run, and the sweep exits 1 at
 the end naming it (it runs again next time). Without --campaign the first failure stops the sweep.
+--executor runs the cells on a Dask cluster started with `dask scheduler` and `dask worker`
+(see the README, "Sweeps on a cluster"); the table and the logs' content are those of the local pool.
 A rule defined outside `agent`: name its module in $FORMATION_COSIM_RULES (see the README).
 """
 
@@ -91,6 +95,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--no-progress", action="store_true",
                    help="no progress (default: a bar on a terminal, else a line per 10%% of the "
                         "runs, with the runs done, running, failed and skipped and the time left)")
+    c = s.add_argument_group("on a cluster", "the runs on a Dask cluster instead of local processes")
+    c.add_argument("--executor", default=None, metavar="ADDRESS",
+                   help="where the runs go: local (default: the local pool of --jobs processes), "
+                        "tls://HOST:PORT (a Dask scheduler over TLS, with --certs) or "
+                        "dask://HOST:PORT (plain tcp: the loopback only, unless --insecure); the "
+                        "logs come back to --out here")
+    c.add_argument("--certs", default=None, metavar="DIR",
+                   help="the certificate directory of the cluster (python -m orchestrator certs "
+                        "DIR --names scheduler,worker1,worker2,client): this client presents "
+                        "DIR/client.pem and accepts only peers signed by DIR/ca.pem")
+    c.add_argument("--cert-name", default="client", metavar="NAME",
+                   help="this client's certificate in --certs (default: client)")
+    c.add_argument("--insecure", action="store_true",
+                   help="accept a plain tcp dask:// cluster off the loopback (no encryption, and "
+                        "anyone who reaches the scheduler may run code on its workers)")
     b = s.add_argument_group("boundary search", "instead of a grid: where each run stops settling")
     b.add_argument("--find-boundary", default=None, metavar="NAME",
                    help="bisect NAME per rule and seed (and fixed --param values) to where the run "
@@ -111,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
     from .. import sweep
     from ..errors import ScenarioError
     from ..outpaths import output_dir, output_file
+    from ..certs import CertError
+    from ..sweep.cluster import executor_for
 
     rules = [r.strip() for r in args.rules.split(",") if r.strip()]
     seeds = sweep.parse_seeds(args.seeds)
@@ -122,10 +143,18 @@ def run(args: argparse.Namespace) -> int:
         if args.campaign is not None:
             raise ScenarioError([("--campaign", args.campaign,
                                   "expected no --campaign with --find-boundary")], "--campaign")
+        if args.executor not in (None, "local"):
+            raise ScenarioError([("--executor", args.executor, "expected local with "
+                                  "--find-boundary (its probes run in the local pool)")], "--executor")
         return _boundary(args, rules, seeds, params)
     if args.campaign is not None and args.out is not None:
         raise ScenarioError([("--out", args.out, "expected no --out with --campaign (the logs go "
                               f"to {args.campaign}/logs)")], "--out")
+    try:
+        executor = executor_for(args.executor, args.jobs, args.certs, args.cert_name, args.insecure)
+    except CertError as exc:  # a missing or foreign certificate is bad input, as a bad flag is
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     args.out = args.out or "logs/sweep"
     output_dir(args.out, "--out", "the MCAP logs")
     if args.figure:  # checked now, not after the runs
@@ -136,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
         sw = sweep.run_sweep(args.scenario, rules, seeds, params, horizon=args.horizon,
                              transport=args.transport, out_dir=args.out,
                              progress=False if args.no_progress else None, jobs=args.jobs,
-                             overwrite=args.overwrite, campaign=args.campaign)
+                             overwrite=args.overwrite, campaign=args.campaign, executor=executor)
     except KeyboardInterrupt:
         if args.campaign is not None:
             print(f"campaign {args.campaign}: interrupted; the cells finished are kept, the same "

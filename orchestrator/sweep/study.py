@@ -157,3 +157,4 @@ def run_sweep(source: str | None, rules: Sequence[str], seeds: Sequence[int],
             camp.close()
     sw.rows = [rows[i] for i in sorted(rows)]
     return sw
+
