@@ -3,7 +3,7 @@
 The cluster: a scheduler and two workers of one thread each, every one in a network namespace of
 its own on one switched private /24 (tests/lan.py), every link TLS with certificates of one CA;
 the client (this process) in the machine's own namespace. The local pool: two forked processes
-(`orchestrator.sweep.execute.run_parallel`), forked from this process once it has made the imports
+(`orchestrator.sweep.execute.LocalPool`), forked from this process once it has made the imports
 a run needs (as the workers did with ``--preload``). Both run the same cells (default: 200 runs, rule st
 of the paper scenario, seeds 0-199, horizon 0.02 s: 1224 ST events, about 0.3-0.5 s a run on
 an idle core), in turn (pool, cluster, pool, cluster, ... ``--repeat`` times each) so that the
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from lan import Lan, TlsCluster, netns_unavailable
     from orchestrator.scenario import load_scenario
-    from orchestrator.sweep.execute import run_parallel
+    from orchestrator.sweep.execute import LocalPool
     from orchestrator.sweep.plan import plan_cells
 
     why = netns_unavailable()
@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                     cells = [dataclasses.replace(c, path=out / c.path.name) for c in planned]
                     t = time.perf_counter()
                     if kind == "pool":
-                        rows = list(run_parallel(cells, 2))
+                        rows = [o.row for o in sorted(LocalPool(2).run(cells), key=lambda o: o.index)]
                     else:
                         outcomes = list(tc.executor().run(cells))
                         bad = [o for o in outcomes if not o.ok]

@@ -23,7 +23,7 @@ from orchestrator.errors import ScenarioError
 from orchestrator.scenario import load_scenario
 from orchestrator.sweep import cluster
 from orchestrator.sweep.cluster import ClusterError, DaskExecutor, executor_for
-from orchestrator.sweep.execute import run_parallel
+from orchestrator.sweep.execute import LocalPool
 from orchestrator.sweep.plan import plan_cells
 
 from lan import Lan, LanUnavailable, TlsCluster, netns_unavailable, tls_args
@@ -66,12 +66,19 @@ def same_as(reference: dict, cells: list, rows: dict) -> None:
     assert sorted(p.name for p in cells[0].path.parent.iterdir()) == sorted(c.path.name for c in cells)
 
 
+def pool_rows(cells) -> list:
+    """The rows of the local pool of 2, in cell order."""
+    outs = sorted(LocalPool(2).run(cells), key=lambda o: o.index)
+    assert all(o.ok for o in outs), [o.error for o in outs]
+    return [o.row for o in outs]
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> dict:
     """The local pool of 2 on seeds 0 and 1: file name -> (row, log path)."""
     cells = plan(tmp_path_factory.mktemp("pool"), seeds=(0, 1))
     cells[0].path.parent.mkdir(exist_ok=True)
-    return {c.path.name: (row, c.path) for c, row in zip(cells, run_parallel(cells, 2))}
+    return {c.path.name: (row, c.path) for c, row in zip(cells, pool_rows(cells))}
 
 
 # --------------------------------------------------------------------------- no cluster

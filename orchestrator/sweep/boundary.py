@@ -462,7 +462,7 @@ def _worker(slot: int, conn: Any) -> None:
 
 def _run_pool(queue: list, jobs: int, make_cell: Callable, record: Callable) -> None:
     """Run the probes of ``queue`` (and those `record` adds) in up to ``jobs`` forked workers,
-    each started as soon as a slot is free, as `orchestrator.sweep.execute.run_parallel` does
+    each started as soon as a slot is free, as `orchestrator.sweep.execute.LocalPool` does
     for a sweep (SIGINT to the runs in flight when stopped early)."""
     import multiprocessing
     import os
