@@ -161,9 +161,24 @@ def _n2(M) -> float:
     return float(np.linalg.norm(np.atleast_2d(M), 2))
 
 
+#: `_exp_peak` of the matrices seen (by shape and bytes): a sweep designs the same A - GC once
+#: per seed and rule, and the scan is nearly all of a design's cost.
+_EXP_PEAKS: dict[tuple, tuple[float, float]] = {}
+
+
 def _exp_peak(M: np.ndarray) -> tuple[float, float]:
     """max over t >= 0 of ||e^{Mt}||_2 and where: a uniform grid stepped by one matrix
     exponential (no eigendecomposition: A - GC may be defective), refined around the maximum."""
+    M = np.ascontiguousarray(M, dtype=float)
+    key = (M.shape, M.tobytes())
+    got = _EXP_PEAKS.get(key)
+    if got is None:
+        got = _EXP_PEAKS[key] = _exp_peak_scan(M)
+    return got
+
+
+def _exp_peak_scan(M: np.ndarray) -> tuple[float, float]:
+    """`_exp_peak`, computed."""
     slow = float(np.max(np.linalg.eigvals(M).real))
     if slow >= 0:
         return math.inf, math.inf

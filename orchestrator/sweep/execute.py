@@ -136,6 +136,10 @@ class LocalPool:
         import signal
         from multiprocessing.connection import wait
 
+        # a run's imports made once here, before the forks, rather than again in every worker
+        # (importing opens no session and starts no thread)
+        from .. import simulation  # noqa: F401
+
         global _CELLS
         _CELLS = cells
         ctx = multiprocessing.get_context("fork")
