@@ -44,6 +44,7 @@ from agent.records import (AGENT_CHANNELS, TOPIC_ERROR, TOPIC_FORMATION, ErrorRe
                            FormationRecord, MessageRecord, StateRecord, dumps, topic)
 
 from .framing import CHECKSUM_KEY, LIBRARY, PROFILE, metadata_checksum
+from .packing import PackingWriter
 from .schema import KINDS, json_schemas
 
 #: Schema name -> the JSON Schema written for its channels (from `schema`, the one declaration).
@@ -177,12 +178,15 @@ class Recorder:
                     if not q and not self._stopping:
                         self._cv.wait(POLL_S)
                     stopping = self._stopping
-                while q:
-                    cid, a, b = q.popleft()
-                    if cid is None:
+                while q:   # the messages up to the next metadata record, in one batch
+                    batch = []
+                    while q and q[0][0] is not None:
+                        batch.append(q.popleft())
+                    if batch:
+                        w.add_messages(batch)
+                    if q and q[0][0] is None:   # (more messages may have come meanwhile)
+                        _, a, b = q.popleft()
                         w.add_metadata(a, {"json": b, CHECKSUM_KEY: metadata_checksum(a, b)})
-                    else:
-                        w.add_message(cid, log_time=a, data=b, publish_time=a)
                     dirty = True
                 with self._cv:
                     self._cv.notify_all()  # a producer waiting for room
@@ -253,14 +257,15 @@ class Recorder:
             raise interrupt
 
 
-def _writer(f) -> Writer:
-    """The mcap writer of a log: chunk and summary CRCs, and the data section's CRC where the
-    installed mcap can compute it (``enable_data_crcs``)."""
+def _writer(f) -> PackingWriter:
+    """The mcap writer of a log (its messages packed in batches, `packing`): chunk and summary
+    CRCs, and the data section's CRC where the installed mcap can compute it
+    (``enable_data_crcs``)."""
     try:
-        return Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                      enable_crcs=True, enable_data_crcs=True)
+        return PackingWriter(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                             enable_crcs=True, enable_data_crcs=True)
     except TypeError:  # an mcap without the option: chunk and summary CRCs only
-        return Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        return PackingWriter(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
 
 
 def _flush(w: Writer, f) -> None:

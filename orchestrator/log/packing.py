@@ -1,0 +1,78 @@
+"""The MCAP writer of a log, with its message records packed by hand in batches.
+
+The `mcap` library's `Writer.add_message` makes a `Message` object and writes it field by field
+(a struct call and a buffer write each, then a seek back for the record length): about 20 us a
+message, several per event of a run, on the recorder's thread but under the same interpreter
+lock as the run. `PackingWriter.add_messages` writes the same records, one struct call each,
+straight into the writer's chunk in progress, with the same message index entries and statistics
+(`Writer.add_message` byte for byte: opcode, length, channel id, sequence 0, log and publish
+time, data), and closes the chunk as `Writer.add_message` would (past ``chunk_size``). Everything
+else (schemas, channels, metadata, chunks, indexes, summary, CRCs) is the library's own code.
+
+It reaches into the writer's private state (``_Writer__chunk_builder``, ``_Writer__statistics``
+of the pinned mcap); with an mcap where that is not there it falls back to ``add_message``.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Iterable
+
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
+from mcap.writer import Writer
+
+#: opcode, record length, channel id, sequence, log time, publish time (the Message record head).
+_HEAD = struct.Struct("<BQHIQQ")
+_OP_MESSAGE = int(Opcode.MESSAGE)
+
+
+class PackingWriter(Writer):
+    """`mcap.writer.Writer` with `add_messages`, the batched hot path of a log."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self._chunk_limit = kwargs.get("chunk_size", 1024 * 1024)
+        super().__init__(*args, **kwargs)
+        cb = getattr(self, "_Writer__chunk_builder", None)
+        self._packing = (cb is not None and hasattr(self, "_Writer__statistics")
+                         and hasattr(self, "_Writer__maybe_finalize_chunk")
+                         and hasattr(getattr(cb, "record_writer", None), "_buffer"))
+
+    def add_messages(self, batch: Iterable[tuple[int, int, bytes]]) -> None:
+        """``add_message(cid, log_time=t, data=data, publish_time=t)`` for each (cid, t, data)."""
+        if not self._packing:
+            for cid, t, data in batch:
+                self.add_message(cid, log_time=t, data=data, publish_time=t)
+            return
+        stats = self._Writer__statistics            # type: ignore[attr-defined]
+        cb = self._Writer__chunk_builder            # type: ignore[attr-defined]
+        counts = stats.channel_message_counts
+        indices = cb.message_indices
+        buf = cb.record_writer._buffer
+        pack, op, limit = _HEAD.pack, _OP_MESSAGE, self._chunk_limit
+        for cid, t, data in batch:
+            if stats.message_count == 0:
+                stats.message_start_time = t
+            elif t < stats.message_start_time:
+                stats.message_start_time = t
+            if t > stats.message_end_time:
+                stats.message_end_time = t
+            counts[cid] += 1
+            stats.message_count += 1
+            if cb.num_messages == 0:
+                cb.message_start_time = t
+            elif t < cb.message_start_time:
+                cb.message_start_time = t
+            if t > cb.message_end_time:
+                cb.message_end_time = t
+            idx = indices.get(cid)
+            if idx is None:
+                idx = indices[cid] = MessageIndex(channel_id=cid, records=[])
+            pos = buf.tell()
+            idx.records.append((t, pos))
+            cb.num_messages += 1
+            buf.write(pack(op, 22 + len(data), cid, 0, t, t))
+            buf.write(data)
+            if pos + 31 + len(data) > limit:
+                self._Writer__maybe_finalize_chunk()  # type: ignore[attr-defined]
+                buf = cb.record_writer._buffer     # a new buffer once the chunk is written
