@@ -354,6 +354,92 @@ def from_log(topic_name: str, obj: dict) -> Record:
     return cls.from_json(obj)
 
 
+# ---------------------------------------------------------------------------- log bytes, directly
+# The hot path of a run's recording: the log form's bytes formatted from the fields, exactly as
+# `dumps` writes them (a float by ``float.__repr__``, an int by ``int.__repr__``, a string by
+# json's ASCII escaping; NaN and infinities refused); any other value falls back to `dumps`.
+class _Slow(Exception):
+    """A value the direct formatting does not take: the record is made by `dumps` instead."""
+
+
+_FLOAT = float.__repr__
+_INT = int.__repr__
+_STR = json.encoder.encode_basestring_ascii
+
+
+def _j(x: Any) -> str:
+    """``x`` as `dumps` writes it: a finite float, an int or None (else `_Slow`)."""
+    t = type(x)
+    if t is float:
+        if x - x == 0.0:   # finite (inf - inf and NaN - NaN are NaN)
+            return _FLOAT(x)
+    elif t is int:
+        return _INT(x)
+    elif x is None:
+        return "null"
+    raise _Slow
+
+
+def _floats(v: Any) -> str:
+    """A list of finite floats as `dumps` writes it."""
+    if type(v) is not list:
+        raise _Slow
+    return "[" + ",".join([_j(x) for x in v]) + "]"
+
+
+def event_json(agent: int, v: list) -> bytes:
+    """``dumps(EventRecord.from_wire(agent, v).to_json())``, formatted directly."""
+    try:
+        if len(v) != 7:
+            raise _Slow
+        t_ns, cond, n_p, n_e, n_eps, next_ns, d = v
+        if type(t_ns) is not int or type(next_ns) is not int or type(d) is not dict:
+            raise _Slow
+        js = {}   # each detail's JSON, once (T1 and T2 are written twice)
+        for k, x in d.items():
+            if type(k) is not str:
+                raise _Slow
+            js[k] = _j(x)
+        items = ",".join([f"{_STR(k)}:{x}" for k, x in js.items()])
+        out = (f'{{"t":{_j(t_ns / NS)},"t_ns":{_INT(t_ns)},"agent":{_j(agent)},'
+               f'"condition":{_STR(cond)},"p_norm":{_j(n_p)},"e_norm":{_j(n_e)},'
+               f'"eps_norm":{_j(n_eps)},"next_t":{_j(next_ns / NS) if next_ns >= 0 else "null"},'
+               f'"T1":{js.get("T1", "null")},"T2":{js.get("T2", "null")},"details":{{{items}}}')
+        bound = decided_bound(d, next_ns - t_ns) if next_ns >= 0 else None
+        if bound is not None:
+            out += f',"bound":{_STR(bound)}'
+        if "clamped" in d:
+            out += f',"clamped":{_INT(int(d["clamped"]))}'
+        return (out + "}").encode()
+    except (_Slow, TypeError, ValueError, AttributeError, OverflowError):
+        return dumps(EventRecord.from_wire(agent, v).to_json())
+
+
+def message_json(v: list) -> bytes:
+    """``dumps(MessageRecord.from_wire(v).to_json())`` of a message's wire form, formatted
+    directly when it has no fate (`MessageRecord.json_bytes`)."""
+    if len(v) == 5:
+        t_ns, sender, receiver, kind, nbytes = v
+        if type(t_ns) is int and type(sender) is int and type(receiver) is int and \
+                type(nbytes) is int and type(kind) is str:
+            return (f'{{"t":{_FLOAT(t_ns / NS)},"t_ns":{t_ns},"sender":{sender},'
+                    f'"receiver":{receiver},"kind":{_STR(kind)},"bytes":{nbytes}}}').encode()
+    return MessageRecord.from_wire(v).json_bytes()
+
+
+def state_json(t_ns: int, agent: int, x: list, x_hat: list, z: list, p_norm: float,
+               e_norm: float, eps_norm: float) -> bytes:
+    """``dumps(StateRecord(...).to_json())`` of these fields, formatted directly."""
+    try:
+        if type(t_ns) is not int:
+            raise _Slow
+        return (f'{{"t":{_j(t_ns / NS)},"t_ns":{_INT(t_ns)},"agent":{_j(agent)},'
+                f'"x":{_floats(x)},"x_hat":{_floats(x_hat)},"z":{_floats(z)},'
+                f'"p_norm":{_j(p_norm)},"e_norm":{_j(e_norm)},"eps_norm":{_j(eps_norm)}}}').encode()
+    except (_Slow, TypeError, ValueError, OverflowError):
+        return dumps(StateRecord(t_ns, agent, x, x_hat, z, p_norm, e_norm, eps_norm).to_json())
+
+
 def finite_or_minus_one(details: dict) -> dict:
     """A rule's details as log values: floats, an infinite or NaN value as -1.0 (JSON has no inf)."""
     return {k: (float(v) if math.isfinite(v) else -1.0) for k, v in details.items()}

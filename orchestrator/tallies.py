@@ -49,6 +49,9 @@ class Tally:
         self._D: list[float] = []
         self.last_ns = 0
         self.network = False       # a record of the run carried a network's fate or ages
+        # messages without a fate as they come: (sender, receiver, kind) -> [count, bytes],
+        # folded into the agents' counts when these are read (`_fold`): one look-up a message
+        self._pairs: dict[tuple[int, int, str], list[int]] = {}
 
     def _of(self, i: int) -> _AgentCounts:
         a = self._agents.get(i)
@@ -79,7 +82,36 @@ class Tally:
                 else:
                     a.unheard += 1
 
+    def event_sample(self, agent: int, t_ns: int, condition: str) -> None:
+        """`event` of an event record without a network, from its fields."""
+        a = self._agents.get(agent) or self._of(agent)
+        if condition != COND_INIT:
+            a.triggers[condition] += 1
+        a.sample_times.append(t_ns)
+
+    def message_sent(self, sender: int, receiver: int, kind: str, nbytes: int) -> None:
+        """`message` of a message record without a fate (delivered as sent), from its fields."""
+        key = (sender, receiver, kind)
+        c = self._pairs.get(key)
+        if c is None:
+            c = self._pairs[key] = [0, 0]
+        c[0] += 1
+        c[1] += nbytes
+
+    def _fold(self) -> None:
+        """Move the counts of `message_sent` into the agents' counts."""
+        pairs, self._pairs = self._pairs, {}
+        for (sender, receiver, kind), (count, nbytes) in pairs.items():
+            s, d = self._of(sender), self._of(receiver)
+            s.sent[kind] += count
+            s.bytes_sent += nbytes
+            d.received[kind] += count
+            d.bytes_received += nbytes
+
     def message(self, m: MessageRecord) -> None:
+        if not m.fate:
+            self.message_sent(m.sender, m.receiver, m.kind, m.nbytes)
+            return
         s, d = self._of(m.sender), self._of(m.receiver)
         s.sent[m.kind] += 1
         s.bytes_sent += m.nbytes
@@ -104,6 +136,7 @@ class Tally:
         return np.array(self._t), np.array(self._D)
 
     def agent_rows(self) -> list[dict]:
+        self._fold()
         rows = []
         for i in sorted(self._agents):
             a = self._agents[i]

@@ -208,6 +208,18 @@ class Recorder:
     def event(self, ev: EventRecord, src: tuple[int, int] = (0, 0)) -> None:
         self._put(self._evt[ev.agent], ev.t_ns, dumps(ev.to_json()), src)
 
+    def message_data(self, sender: int, t_ns: int, data: bytes, src: tuple[int, int] = (0, 0)) -> None:
+        """`message` of a record already in its log bytes (`agent.records.message_json`)."""
+        self._put(self._msg[sender], t_ns, data, src)
+
+    def event_data(self, agent: int, t_ns: int, data: bytes, src: tuple[int, int] = (0, 0)) -> None:
+        """`event` of a record already in its log bytes (`agent.records.event_json`)."""
+        self._put(self._evt[agent], t_ns, data, src)
+
+    def state_data(self, agent: int, t_ns: int, data: bytes) -> None:
+        """`state` of a record already in its log bytes (`agent.records.state_json`)."""
+        self._put(self._st[agent], t_ns, data)
+
     def state(self, st: StateRecord) -> None:
         self._put(self._st[st.agent], st.t_ns, dumps(st.to_json()))
 

@@ -27,7 +27,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from agent.records import EventRecord, FormationRecord, MessageRecord, Sample, StateRecord
+from agent.records import (EventRecord, FormationRecord, MessageRecord, Sample, event_json,
+                           message_json, state_json)
 from agent.units import NS
 
 from ..errors import RunDiverged, RunZeno
@@ -253,8 +254,27 @@ class Books:
         return out
 
     def _place_wire(self, agent: int, k: int, events: list, messages: list) -> None:
-        self._place(agent, k, [EventRecord.from_wire(agent, v) for v in events],
-                    [m if type(m) is MessageRecord else MessageRecord.from_wire(m) for m in messages])
+        """`_place` of wire forms: an event or message without a network (the hot path) is
+        counted and written from its wire form, its log bytes formatted once; others typed."""
+        rec, tally = self.rec, self.tally
+        for v in events:
+            if len(v) == 7:   # [t_ns, condition, p_norm, e_norm, eps_norm, next_ns, details]
+                tally.event_sample(agent, v[0], v[1])
+                rec.event_data(agent, v[0], event_json(agent, v), (agent, k))
+            else:
+                ev = EventRecord.from_wire(agent, v)
+                tally.event(ev)
+                rec.event(ev, (agent, k))
+            k += 1
+        for m in messages:
+            if type(m) is list and len(m) == 5:   # [t_ns, sender, receiver, kind, nbytes]
+                tally.message_sent(m[1], m[2], m[3], m[4])
+                rec.message_data(m[1], m[0], message_json(m), (agent, k))
+            else:
+                m = m if type(m) is MessageRecord else MessageRecord.from_wire(m)
+                tally.message(m)
+                rec.message(m, (agent, k))
+            k += 1
 
     def _place(self, agent: int, k: int, events: list[EventRecord],
                messages: list[MessageRecord]) -> None:
@@ -297,14 +317,17 @@ class Books:
                 return
 
     def _state_rows(self, g: int, row: dict[int, Sample], Z: np.ndarray) -> None:
+        # norms as np.linalg.norm computes a vector's (the square root of its dot product)
         for i in range(1, self.n + 1):
             s = row[i]
             p = np.zeros(Z.shape[1])
             for j, w in self.nbrs[i]:
                 p += w * (Z[j - 1] - Z[i - 1])
-            self.rec.state(StateRecord(
-                g, i, s.x, s.x_hat, s.z, float(np.linalg.norm(p)),
-                float(np.linalg.norm(np.array(s.p_held) - p)), float(np.linalg.norm(s.eps))))
+            e = np.array(s.p_held) - p
+            eps = np.array(s.eps, dtype=float)
+            self.rec.state_data(i, g, state_json(
+                g, i, s.x, s.x_hat, s.z, math.sqrt(p.dot(p)), math.sqrt(e.dot(e)),
+                math.sqrt(eps.dot(eps))))
 
     def release(self, upto_ns: int) -> None:
         """No record before ``upto_ns`` is to come from the agents: write what is held before
