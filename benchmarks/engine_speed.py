@@ -11,7 +11,11 @@ ratio after/before:
     python benchmarks/engine_speed.py --before /tmp/before --after . --repeat 3
     python benchmarks/engine_speed.py --before /tmp/before --after . --horizon 0.3 --profile
 
-``--profile`` adds one profiled run per tree (cProfile, the recorder's writer thread included)
+Events per CPU second (the process's CPU time over the loop, both threads) are printed beside
+them: on a loaded machine they move less than wall-clock figures.
+
+``--profile`` adds one profiled run per tree (cProfile on each thread's CPU time, the
+recorder's writer thread included)
 and the per-event budget by part: the agents' model (numpy calls included), commands and their
 msgpack wire, the kernel (environment, release, protocol, swarm), the books, the records'
 serialisation, the tallies and the MCAP writer. Profiling inflates small calls: the budget's
@@ -45,7 +49,7 @@ profs = []
 if profile:   # the recorder's thread under its own profiler
     loop = _w.Recorder._write_loop
     def _profiled(self):
-        p = cProfile.Profile(); profs.append(p); p.enable()
+        p = cProfile.Profile(time.thread_time); profs.append(p); p.enable()
         try:
             loop(self)
         finally:
@@ -54,14 +58,17 @@ if profile:   # the recorder's thread under its own profiler
 
 def on_start(swarm):
     marks["ready"] = time.perf_counter()
+    marks["cpu0"] = time.process_time()
     close = swarm.close
     def timed_close():
-        marks.setdefault("end", time.perf_counter())
+        if "end" not in marks:
+            marks["end"] = time.perf_counter()
+            marks["cpu1"] = time.process_time()
         close()
     swarm.close = timed_close
 
 with tempfile.TemporaryDirectory() as tmp:
-    main = cProfile.Profile() if profile else None
+    main = cProfile.Profile(time.thread_time) if profile else None
     t0 = time.perf_counter()
     if main: main.enable()
     res = simulation.run(sc, dz, "st", simulation.make_swarm("inprocess", sc.n_agents),
@@ -70,7 +77,8 @@ with tempfile.TemporaryDirectory() as tmp:
     if main: main.disable()
     wall = time.perf_counter() - t0
 events = res.total_triggers + sc.n_agents
-out = {"events": events, "wall_s": wall, "loop_s": marks["end"] - marks["ready"]}
+out = {"events": events, "wall_s": wall, "loop_s": marks["end"] - marks["ready"],
+       "cpu_s": marks["cpu1"] - marks["cpu0"]}
 if profile:
     st = pstats.Stats(main)
     for p in profs:
@@ -151,13 +159,15 @@ def main(argv: list[str] | None = None) -> int:
             res = run_tree(tree, a.horizon)
             runs[k].append(res)
             print(f"  run {r + 1} {k}: {res['events']} events, loop {res['loop_s']:.2f} s, "
-                  f"{res['events'] / res['loop_s']:.0f} events/s, wall {res['wall_s']:.2f} s",
+                  f"{res['events'] / res['loop_s']:.0f} events/s, wall {res['wall_s']:.2f} s, "
+                  f"loop CPU {res['cpu_s']:.2f} s",
                   file=sys.stderr)
     med = {}
     for k, rs in runs.items():
         med[k] = {"events": rs[0]["events"],
                   "events_per_s": statistics.median(x["events"] / x["loop_s"] for x in rs),
                   "wall_s": statistics.median(x["wall_s"] for x in rs),
+                  "events_per_cpu_s": statistics.median(x["events"] / x["cpu_s"] for x in rs),
                   "us_per_event": statistics.median(1e6 * x["loop_s"] / x["events"] for x in rs)}
     try:
         load = os.getloadavg()
@@ -165,11 +175,14 @@ def main(argv: list[str] | None = None) -> int:
         load = None
     print(f"paper ST in-process, horizon {a.horizon:g} s, medians of {a.repeat} alternating runs"
           + (f" (load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f})" if load else ""))
-    print(f"{'tree':8} {'events':>8} {'events/s':>10} {'us/event':>9} {'wall s':>8}")
+    print(f"{'tree':8} {'events':>8} {'events/s':>10} {'us/event':>9} {'wall s':>8} {'events/CPU s':>13}")
     for k, m in med.items():
-        print(f"{k:8} {m['events']:8d} {m['events_per_s']:10.0f} {m['us_per_event']:9.1f} {m['wall_s']:8.2f}")
-    print(f"after/before: events/s x{med['after']['events_per_s'] / med['before']['events_per_s']:.2f}, "
-          f"wall x{med['after']['wall_s'] / med['before']['wall_s']:.2f}")
+        print(f"{k:8} {m['events']:8d} {m['events_per_s']:10.0f} {m['us_per_event']:9.1f} {m['wall_s']:8.2f} "
+              f"{m['events_per_cpu_s']:13.0f}")
+    b, f = med["before"], med["after"]
+    print(f"after/before: events/s x{f['events_per_s'] / b['events_per_s']:.2f}, "
+          f"wall x{f['wall_s'] / b['wall_s']:.2f}, events per CPU second x"
+          f"{f['events_per_cpu_s'] / b['events_per_cpu_s']:.2f}")
     if med["before"]["events"] != med["after"]["events"]:
         print("WARNING: the trees ran different numbers of events")
     if a.profile:
@@ -178,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
             res = run_tree(tree, a.horizon, profile=True)
             budgets[k] = budget(res["stats"], res["events"])
         names = [n for n, _ in PARTS] + ["other"]
-        print("\nper-event budget, profiled us per event (cProfile; one run per tree)")
+        print("\nper-event budget, profiled CPU us per event (cProfile, thread CPU time; one run per tree)")
         print(f"{'part':56} {'before':>8} {'after':>8}")
         for n in names:
             print(f"{n:56} {budgets['before'].get(n, 0.0):8.1f} {budgets['after'].get(n, 0.0):8.1f}")

@@ -1,12 +1,13 @@
 """The MCAP writer of a log, with its message records packed by hand in batches.
 
 The `mcap` library's `Writer.add_message` makes a `Message` object and writes it field by field
-(a struct call and a buffer write each, then a seek back for the record length): about 20 us a
-message, several per event of a run, on the recorder's thread but under the same interpreter
-lock as the run. `PackingWriter.add_messages` writes the same records, one struct call each,
+(a struct call and a buffer write each, then a seek back for the record length), and its
+message index two struct calls an entry: about 20 us a message, several per event of a run, on
+the recorder's thread but under the same interpreter lock as the run. `PackingWriter.add_messages` writes the same records, one struct call each,
 straight into the writer's chunk in progress, with the same message index entries and statistics
 (`Writer.add_message` byte for byte: opcode, length, channel id, sequence 0, log and publish
-time, data), and closes the chunk as `Writer.add_message` would (past ``chunk_size``). Everything
+time, data), and closes the chunk as `Writer.add_message` would (past ``chunk_size``); the
+message indexes are written as the library writes them, in one struct call each. Everything
 else (schemas, channels, metadata, chunks, indexes, summary, CRCs) is the library's own code.
 
 It reaches into the writer's private state (``_Writer__chunk_builder``, ``_Writer__statistics``
@@ -16,8 +17,6 @@ of the pinned mcap); with an mcap where that is not there it falls back to ``add
 from __future__ import annotations
 
 import struct
-from typing import Iterable
-
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import Writer
@@ -25,6 +24,21 @@ from mcap.writer import Writer
 #: opcode, record length, channel id, sequence, log time, publish time (the Message record head).
 _HEAD = struct.Struct("<BQHIQQ")
 _OP_MESSAGE = int(Opcode.MESSAGE)
+#: channel id, byte length of the entries (the MessageIndex record's head after its opcode).
+_INDEX_HEAD = struct.Struct("<HI")
+
+
+class _PackedIndex(MessageIndex):
+    """A chunk's message index of one channel, written as `MessageIndex.write` writes it, its
+    entries in one struct call (the library writes two per entry)."""
+
+    def write(self, stream) -> None:   # a RecordBuilder
+        records = self.records
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write(_INDEX_HEAD.pack(self.channel_id, len(records) * 16))
+        flat = [v for entry in records for v in entry]
+        stream.write(struct.pack(f"<{len(flat)}Q", *flat))
+        stream.finish_record()
 
 
 class PackingWriter(Writer):
@@ -38,7 +52,7 @@ class PackingWriter(Writer):
                          and hasattr(self, "_Writer__maybe_finalize_chunk")
                          and hasattr(getattr(cb, "record_writer", None), "_buffer"))
 
-    def add_messages(self, batch: Iterable[tuple[int, int, bytes]]) -> None:
+    def add_messages(self, batch: list[tuple[int, int, bytes]]) -> None:
         """``add_message(cid, log_time=t, data=data, publish_time=t)`` for each (cid, t, data)."""
         if not self._packing:
             for cid, t, data in batch:
@@ -47,32 +61,42 @@ class PackingWriter(Writer):
         stats = self._Writer__statistics            # type: ignore[attr-defined]
         cb = self._Writer__chunk_builder            # type: ignore[attr-defined]
         counts = stats.channel_message_counts
-        indices = cb.message_indices
-        buf = cb.record_writer._buffer
         pack, op, limit = _HEAD.pack, _OP_MESSAGE, self._chunk_limit
-        for cid, t, data in batch:
-            if stats.message_count == 0:
-                stats.message_start_time = t
-            elif t < stats.message_start_time:
-                stats.message_start_time = t
-            if t > stats.message_end_time:
-                stats.message_end_time = t
-            counts[cid] += 1
-            stats.message_count += 1
-            if cb.num_messages == 0:
-                cb.message_start_time = t
-            elif t < cb.message_start_time:
-                cb.message_start_time = t
-            if t > cb.message_end_time:
-                cb.message_end_time = t
-            idx = indices.get(cid)
-            if idx is None:
-                idx = indices[cid] = MessageIndex(channel_id=cid, records=[])
+        k, n = 0, len(batch)
+        while k < n:   # one chunk's share of the batch at a time
+            indices = cb.message_indices
+            buf = cb.record_writer._buffer
+            write = buf.write
             pos = buf.tell()
-            idx.records.append((t, pos))
-            cb.num_messages += 1
-            buf.write(pack(op, 22 + len(data), cid, 0, t, t))
-            buf.write(data)
-            if pos + 31 + len(data) > limit:
+            lo = hi = batch[k][1]
+            first = k
+            while k < n:
+                cid, t, data = batch[k]
+                k += 1
+                if t < lo:
+                    lo = t
+                elif t > hi:
+                    hi = t
+                idx = indices.get(cid)
+                if idx is None:
+                    idx = indices[cid] = _PackedIndex(channel_id=cid, records=[])
+                idx.records.append((t, pos))
+                counts[cid] += 1
+                write(pack(op, 22 + len(data), cid, 0, t, t))
+                write(data)
+                pos += 31 + len(data)
+                if pos > limit:
+                    break
+            m = k - first   # the statistics and the chunk's time range, as add_message keeps them
+            if stats.message_count == 0 or lo < stats.message_start_time:
+                stats.message_start_time = lo
+            if hi > stats.message_end_time:
+                stats.message_end_time = hi
+            stats.message_count += m
+            if cb.num_messages == 0 or lo < cb.message_start_time:
+                cb.message_start_time = lo
+            if hi > cb.message_end_time:
+                cb.message_end_time = hi
+            cb.num_messages += m
+            if pos > limit:
                 self._Writer__maybe_finalize_chunk()  # type: ignore[attr-defined]
-                buf = cb.record_writer._buffer     # a new buffer once the chunk is written
