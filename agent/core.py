@@ -175,13 +175,14 @@ class AgentCore(AgentState):
         for j in self.neighbour_ids:
             r = phase1[j]
             nbrs.append((j, w[j], np.array(r.p), np.array(r.eps)))
-        ctx = EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, tuple(nbrs))
+        ev = self._pending_event
+        assert ev is not None
+        ctx = EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, tuple(nbrs),
+                           p_norm=ev.p_norm, eps_norm=ev.eps_norm)
         d = self.rule.decide(ctx)
         step = trg.seconds_to_step_ns(d.dt, self.cfg.horizon_ns + 1)
         self.next_ns = t_ns + step
         self.pending_condition = d.condition
-        ev = self._pending_event
-        assert ev is not None
         self.events.append(self._event(ev, self.next_ns, finite_or_minus_one(d.details)))
         self._pending_event = None
         self._phase1 = {}
@@ -246,7 +247,8 @@ class AgentCore(AgentState):
         ev = self._resample(t_ns, xt, E, p, eps, self.pending_condition)
         seg = self.seg
         d = self.rule.decide(EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, tuple(nbrs),
-                                          t_sample_ns, tuple(a for _, a in ages)))
+                                          t_sample_ns, tuple(a for _, a in ages),
+                                          p_norm=ev.p_norm, eps_norm=ev.eps_norm))
         self.next_ns = t_ns + trg.seconds_to_step_ns(d.dt, self.cfg.horizon_ns + 1)
         self.pending_condition = d.condition
         self.events.append(self._event(ev, self.next_ns, finite_or_minus_one(d.details),

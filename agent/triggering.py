@@ -98,9 +98,11 @@ def clamp_neighbour(p_i: np.ndarray, p_j: np.ndarray, kappa: float) -> np.ndarra
     return _clamp(p_j, kappa * norm(p_i))
 
 
-def _clamp(p_j: np.ndarray, limit: float) -> np.ndarray:
-    """p_j scaled to length ``limit`` if it is at least that long (and not zero)."""
-    n_j = norm(p_j)
+def _clamp(p_j: np.ndarray, limit: float, n_j: float | None = None) -> np.ndarray:
+    """p_j scaled to length ``limit`` if it is at least that long (and not zero); ``n_j``:
+    ||p_j|| when the caller has it already."""
+    if n_j is None:
+        n_j = norm(p_j)
     if n_j >= limit and n_j > 0.0:
         return p_j * (limit / n_j)
     return p_j
@@ -117,18 +119,19 @@ class StNorms:
 
 
 def phi_1(p_i: np.ndarray, eps_i: np.ndarray, neighbours: Iterable[tuple[float, np.ndarray, np.ndarray]],
-          kappa: float, nm: StNorms, norm_p: float | None = None) -> float:
+          kappa: float, nm: StNorms, norm_p: float | None = None,
+          norms_j: list[float] | None = None) -> float:
     """Phi_1 of (49)/(52): ||A|| ||p_i|| + sum_j w_ij (||aBB^TP|| ||p_i - p_j|| + ||G|| ||eps_i - eps_j||).
 
     ``neighbours`` yields (w_ij, p_j, eps_j): p_j as j holds it in its control, clamped by (50),
     and eps_j at its current value (docs/paper.md, "What a neighbour reports"). ``norm_p``:
-    ||p_i|| when the caller has it already.
+    ||p_i|| when the caller has it already; ``norms_j``: likewise the ||p_j||, in order.
     """
     n_i = norm(p_i) if norm_p is None else norm_p
     total = nm.norm_A * n_i
     limit = kappa * n_i
-    for w, p_j, eps_j in neighbours:
-        pj = _clamp(p_j, limit)
+    for k, (w, p_j, eps_j) in enumerate(neighbours):
+        pj = _clamp(p_j, limit, None if norms_j is None else norms_j[k])
         total += w * (nm.norm_aBBP * norm(p_i - pj) + nm.norm_G * norm(eps_i - eps_j))
     return total
 

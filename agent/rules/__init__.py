@@ -66,6 +66,8 @@ class EventContext:
     Under a network (the event applies at ``t_ns`` what was asked at ``t_sample_ns``):
     ``ages_ns``, per neighbour in ``neighbours``' order, the age at ``t_ns`` of the reply used
     (-1: never heard from it); on ideal links ``t_sample_ns`` = -1 and ``ages_ns`` is empty.
+    ``p_norm``, ``eps_norm``: ||p|| and ||eps|| as `agent.triggering.norm` gives them, when the
+    agent has them already (its event record holds them); None: not given.
     """
 
     cfg: AgentConfig
@@ -76,6 +78,8 @@ class EventContext:
     neighbours: tuple[tuple[int, float, np.ndarray, np.ndarray], ...]
     t_sample_ns: int = -1
     ages_ns: tuple[int, ...] = ()
+    p_norm: float | None = None
+    eps_norm: float | None = None
 
 
 @dataclass(frozen=True)

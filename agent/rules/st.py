@@ -36,10 +36,20 @@ def st_norms(cfg: AgentConfig) -> trg.StNorms:
 
 def phi1_T1(cfg: AgentConfig, norms: trg.StNorms, ctx: EventContext) -> tuple[float, float, float]:
     """(Phi_1 (49) with clamp (50), ||p_i||, T1 (56)) at an event: what both self-triggered rules use."""
-    n_p = trg.norm(ctx.p)
+    return phi1_T1_clamped(cfg, norms, ctx)[:3]
+
+
+def phi1_T1_clamped(cfg: AgentConfig, norms: trg.StNorms,
+                    ctx: EventContext) -> tuple[float, float, float, int]:
+    """`phi1_T1` and `clamped`, the norms of the p_j taken once for both."""
+    n_p = trg.norm(ctx.p) if ctx.p_norm is None else ctx.p_norm
+    norm = trg.norm
+    nj = [norm(p_j) for _, _, p_j, _ in ctx.neighbours]
     phi1 = trg.phi_1(ctx.p, ctx.eps, [(w, p_j, e_j) for _, w, p_j, e_j in ctx.neighbours],
-                     cfg.kappa, norms, norm_p=n_p)
-    return phi1, n_p, trg.st_T1(n_p, phi1, cfg.mu_e, cfg.norm_A)
+                     cfg.kappa, norms, norm_p=n_p, norms_j=nj)
+    limit = cfg.kappa * n_p
+    return (phi1, n_p, trg.st_T1(n_p, phi1, cfg.mu_e, cfg.norm_A),
+            sum(1 for n_j in nj if n_j >= limit and n_j > 0.0))
 
 
 def clamped(cfg: AgentConfig, n_p: float, ctx: EventContext) -> int:
@@ -65,9 +75,10 @@ class SelfTriggered(Rule):
 
     def next_instant(self, ctx: EventContext) -> Decision:
         cfg = self.cfg
-        phi1, n_p, T1 = phi1_T1(cfg, self.norms, ctx)
-        T2 = trg.st_T2(n_p, trg.norm(ctx.eps), cfg.mu_e, cfg.mu_E, cfg.norm_AGC)
+        phi1, n_p, T1, n_clamped = phi1_T1_clamped(cfg, self.norms, ctx)
+        n_eps = trg.norm(ctx.eps) if ctx.eps_norm is None else ctx.eps_norm
+        T2 = trg.st_T2(n_p, n_eps, cfg.mu_e, cfg.mu_E, cfg.norm_AGC)
         s = trg.st_schedule(T1, T2)
         return regularised(Decision(s.dt, s.condition, {"T1": T1, "T2": T2, "phi1": phi1,
-                                                        "clamped": clamped(cfg, n_p, ctx)}),
+                                                        "clamped": n_clamped}),
                            self.min_interval)

@@ -41,7 +41,7 @@ import numpy as np
 from .. import triggering as trg
 from ..config import AgentConfig
 from . import Decision, EventContext, Param, Rule, register
-from .st import MIN_INTERVAL, clamped, phi1_T1, regularised, st_norms
+from .st import MIN_INTERVAL, phi1_T1_clamped, regularised, st_norms
 
 #: The condition name of the local output-error watch (the local counterpart of (14)).
 COND_14L = "14L"
@@ -264,13 +264,13 @@ class SelfTriggeredLocal(Rule):
 
     def next_instant(self, ctx: EventContext) -> Decision:
         cfg = self.cfg
-        phi1, n_p, T1 = phi1_T1(cfg, self.norms, ctx)
+        phi1, n_p, T1, n_clamped = phi1_T1_clamped(cfg, self.norms, ctx)
         # Nothing beyond the horizon matters; T1 caps the scan (the event comes at T1 anyway).
         cap = min(T1, (cfg.horizon_ns - ctx.t_ns) / 1e9)
         s = self.crossing.first(ctx.E, ctx.eps, local_threshold(ctx.p, cfg.mu_e, cfg.mu_E), cap)
         T_local = math.inf if s is None else s
         mi = float(self.rule_params["min_interval"])
-        details = {"T1": T1, "T_local": T_local, "phi1": phi1, "clamped": clamped(cfg, n_p, ctx)}
+        details = {"T1": T1, "T_local": T_local, "phi1": phi1, "clamped": n_clamped}
         if T1 <= T_local:
             return regularised(Decision(T1, trg.COND_55, details), mi)
         return regularised(Decision(T_local, COND_14L, details), mi)

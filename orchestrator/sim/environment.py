@@ -37,6 +37,9 @@ Nbrs = dict[int, tuple[tuple[int, float], ...]]
 #: its arrival, the receiver's push and control event ...).
 MAX_MICROSTEPS = 64
 
+#: Phase by value (a tuple index, not the enum's call, on the loop's path).
+_PHASES = tuple(sorted(Phase))
+
 
 class ClockError(RunError):
     """Virtual time was asked to go back."""
@@ -194,7 +197,7 @@ class Environment:
                 self.handoffs += 1
                 jobs0 = len(self._jobs)
                 for g, fp in groups:
-                    self.now, self.phase = g[0][0], Phase(g[0][1])
+                    self.now, self.phase = g[0][0], _PHASES[g[0][1]]
                     self._within = fp if check else None
                     protocol.handle(self, self.now, self.phase, [it[3] for it in g])
                     self._within = None
@@ -232,7 +235,7 @@ class Environment:
                 done.append(jid)
         for jid in sorted(done):
             job = self._jobs.pop(jid)
-            self.now, self.phase = job.t, Phase(job.phase)
+            self.now, self.phase = job.t, _PHASES[job.phase]
             self._within = job.footprint
             job.then(dict(sorted(job.reports.items())))
             self._within = None
