@@ -442,4 +442,5 @@ def state_json(t_ns: int, agent: int, x: list, x_hat: list, z: list, p_norm: flo
 
 def finite_or_minus_one(details: dict) -> dict:
     """A rule's details as log values: floats, an infinite or NaN value as -1.0 (JSON has no inf)."""
-    return {k: (float(v) if math.isfinite(v) else -1.0) for k, v in details.items()}
+    isfinite = math.isfinite
+    return {k: (float(v) if isfinite(v) else -1.0) for k, v in details.items()}

@@ -148,24 +148,37 @@ class Recorder:
     def release(self, upto_ns: int | None = None) -> None:
         """Write, in order, the held records with log time before ``upto_ns`` (None: all)."""
         held = self._held
+        if not held or (upto_ns is not None and held[0][0] >= upto_ns):
+            return
+        if self._failed is not None:
+            raise self._failed
+        pop = heapq.heappop
+        out = []
         while held and (upto_ns is None or held[0][0] < upto_ns):
-            t, cid, _, _, data = heapq.heappop(held)
-            self._write(cid, t, data)
+            t, cid, _, _, data = pop(held)
+            out.append((cid, t, data))
+        self._write_all(out)
 
     def _write(self, cid: int, t_ns: int, data: bytes) -> None:
         if self._failed is not None:
             raise self._failed
+        self._write_all([(cid, t_ns, data)])
+
+    def _write_all(self, records: list[tuple[int, int, bytes]]) -> None:
+        """Hand ``records`` (channel id, log time, data), in order, to the writer thread."""
+        t_ns = records[-1][1]
         if t_ns > self._last_t:
             self._last_t = t_ns
         q = self._q
-        q.append((cid, t_ns, data))
+        q.extend(records)
         if len(q) > QUEUE_MAX:  # the writer is behind: wait for it (an interrupt may come here)
             with self._cv:
                 self._cv.notify_all()
                 while len(q) > QUEUE_MAX // 2 and self._thread.is_alive():
                     self._cv.wait(0.05)
         if self._tee is not None:
-            self._tee.message(self._topic_of[cid], t_ns, data)
+            for cid, t, data in records:
+                self._tee.message(self._topic_of[cid], t, data)
 
     # ------------------------------------------------------------------ the writer thread
     def _write_loop(self) -> None:
@@ -208,13 +221,21 @@ class Recorder:
     def event(self, ev: EventRecord, src: tuple[int, int] = (0, 0)) -> None:
         self._put(self._evt[ev.agent], ev.t_ns, dumps(ev.to_json()), src)
 
-    def message_data(self, sender: int, t_ns: int, data: bytes, src: tuple[int, int] = (0, 0)) -> None:
-        """`message` of a record already in its log bytes (`agent.records.message_json`)."""
-        self._put(self._msg[sender], t_ns, data, src)
+    def message_data(self, sender: int, t_ns: int, data: bytes, agent: int = 0, index: int = 0) -> None:
+        """`message` of a record already in its log bytes (`agent.records.message_json`);
+        ``agent`` and ``index``: its ``src``."""
+        if self._ordered:
+            heapq.heappush(self._held, (t_ns, self._msg[sender], agent, index, data))
+        else:
+            self._write(self._msg[sender], t_ns, data)
 
-    def event_data(self, agent: int, t_ns: int, data: bytes, src: tuple[int, int] = (0, 0)) -> None:
-        """`event` of a record already in its log bytes (`agent.records.event_json`)."""
-        self._put(self._evt[agent], t_ns, data, src)
+    def event_data(self, agent: int, t_ns: int, data: bytes, index: int = 0) -> None:
+        """`event` of a record already in its log bytes (`agent.records.event_json`); its
+        ``src`` is (``agent``, ``index``)."""
+        if self._ordered:
+            heapq.heappush(self._held, (t_ns, self._evt[agent], agent, index, data))
+        else:
+            self._write(self._evt[agent], t_ns, data)
 
     def state_data(self, agent: int, t_ns: int, data: bytes) -> None:
         """`state` of a record already in its log bytes (`agent.records.state_json`)."""

@@ -260,7 +260,7 @@ class Books:
         for v in events:
             if len(v) == 7:   # [t_ns, condition, p_norm, e_norm, eps_norm, next_ns, details]
                 tally.event_sample(agent, v[0], v[1])
-                rec.event_data(agent, v[0], event_json(agent, v), (agent, k))
+                rec.event_data(agent, v[0], event_json(agent, v), k)
             else:
                 ev = EventRecord.from_wire(agent, v)
                 tally.event(ev)
@@ -269,7 +269,7 @@ class Books:
         for m in messages:
             if type(m) is list and len(m) == 5:   # [t_ns, sender, receiver, kind, nbytes]
                 tally.message_sent(m[1], m[2], m[3], m[4])
-                rec.message_data(m[1], m[0], message_json(m), (agent, k))
+                rec.message_data(m[1], m[0], message_json(m), agent, k)
             else:
                 m = m if type(m) is MessageRecord else MessageRecord.from_wire(m)
                 tally.message(m)
