@@ -39,7 +39,7 @@ def inprocess_floor(events: int, messages: int, out_dir: str | Path) -> dict[str
     event (this process's, the recorder's writer thread included, as the in-process runs' CPU
     time is measured), so that other work on a loaded machine does not inflate it."""
     from agent import wire
-    from agent.records import EventRecord, MessageRecord
+    from agent.records import event_json, message_json
 
     from ..log import Recorder
 
@@ -49,10 +49,11 @@ def inprocess_floor(events: int, messages: int, out_dir: str | Path) -> dict[str
     details = {"T1": 0.0123456789, "T2": 1.0123456789e-05, "phi1": 1234.56789}
     ev = [1234567, "58", 12.345678901234, 1.2345678901234, 0.012345678901234, 1244567, details]
     t0 = time.process_time()
-    for k in range(events):  # as a run records a report: each record from its wire form
-        rec.event(EventRecord.from_wire(1 + k % 8, ev))
+    for k in range(events):  # as a run records a report: each record's bytes from its wire form
+        rec.event_data(1 + k % 8, 1234567, event_json(1 + k % 8, ev), k)
     for k in range(messages):
-        rec.message(MessageRecord(1234567 + k, 1 + k % 8, 1 + (k + 1) % 8, "query" if k % 2 else "reply", 57))
+        m = [1234567 + k, 1 + k % 8, 1 + (k + 1) % 8, "query" if k % 2 else "reply", 57]
+        rec.message_data(m[1], m[0], message_json(m), m[1], k)
     rec.finish()
     recording = 1e6 * (time.process_time() - t0) / events
     path.unlink(missing_ok=True)
