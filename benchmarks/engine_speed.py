@@ -10,9 +10,12 @@ ratio after/before:
     git worktree add --detach /tmp/before <rev>
     python benchmarks/engine_speed.py --before /tmp/before --after . --repeat 3
     python benchmarks/engine_speed.py --before /tmp/before --after . --horizon 0.3 --profile
+    python benchmarks/engine_speed.py --before /tmp/before --after . --together   # a shared machine
 
 Events per CPU second (the process's CPU time over the loop, both threads) are printed beside
-them: on a loaded machine they move less than wall-clock figures.
+them: on a loaded machine they move less than wall-clock figures. With ``--together`` the two
+runs of a repeat run at the same time instead of one after the other, so that a load that comes
+and goes (other work on the machine) falls on both alike.
 
 ``--profile`` adds one profiled run per tree (cProfile on each thread's CPU time, the
 recorder's writer thread included)
@@ -134,11 +137,22 @@ def budget(stats: dict, events: int) -> dict[str, float]:
     return {k: 1e6 * v / events for k, v in own.items()}
 
 
-def run_tree(tree: Path, horizon: float, profile: bool = False) -> dict:
+def _start(tree: Path, horizon: float, profile: bool = False) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(tree.resolve())}
-    p = subprocess.run([sys.executable, "-c", CHILD, str(horizon), "1" if profile else "0"],
-                       env=env, cwd=tree, check=True, capture_output=True, text=True)
-    return json.loads(p.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, "-c", CHILD, str(horizon), "1" if profile else "0"],
+                            env=env, cwd=tree, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _result(p: subprocess.Popen) -> dict:
+    out, err = p.communicate()
+    if p.returncode != 0:
+        raise SystemExit(f"a run failed (exit {p.returncode}):\n{err[-2000:]}")
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def run_tree(tree: Path, horizon: float, profile: bool = False) -> dict:
+    """One run of ``tree``'s code, its figures."""
+    return _result(_start(tree, horizon, profile))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -151,12 +165,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon", type=float, default=1.5, help="virtual seconds (default 1.5, the paper's)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per tree, alternating (default 3)")
     ap.add_argument("--profile", action="store_true", help="also one profiled run per tree: the budget by part")
+    ap.add_argument("--together", action="store_true",
+                    help="run each repeat's two runs at the same time (a load that varies falls on "
+                         "both alike; on a machine shared with other work)")
     a = ap.parse_args(argv)
     trees = {"before": a.before, "after": a.after}
     runs: dict[str, list[dict]] = {k: [] for k in trees}
     for r in range(a.repeat):
+        if a.together:
+            procs = {k: _start(tree, a.horizon) for k, tree in trees.items()}
+            done = {k: _result(p) for k, p in procs.items()}
         for k, tree in trees.items():
-            res = run_tree(tree, a.horizon)
+            res = done[k] if a.together else run_tree(tree, a.horizon)
             runs[k].append(res)
             print(f"  run {r + 1} {k}: {res['events']} events, loop {res['loop_s']:.2f} s, "
                   f"{res['events'] / res['loop_s']:.0f} events/s, wall {res['wall_s']:.2f} s, "
@@ -173,7 +193,8 @@ def main(argv: list[str] | None = None) -> int:
         load = os.getloadavg()
     except OSError:
         load = None
-    print(f"paper ST in-process, horizon {a.horizon:g} s, medians of {a.repeat} alternating runs"
+    how = "pairs run at the same time" if a.together else "alternating runs"
+    print(f"paper ST in-process, horizon {a.horizon:g} s, medians of {a.repeat} {how}"
           + (f" (load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f})" if load else ""))
     print(f"{'tree':8} {'events':>8} {'events/s':>10} {'us/event':>9} {'wall s':>8} {'events/CPU s':>13}")
     for k, m in med.items():
