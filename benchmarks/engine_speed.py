@@ -164,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--after", type=Path, default=Path("."), help="the tree after it (default: .)")
     ap.add_argument("--horizon", type=float, default=1.5, help="virtual seconds (default 1.5, the paper's)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per tree, alternating (default 3)")
-    ap.add_argument("--profile", action="store_true", help="also one profiled run per tree: the budget by part")
+    ap.add_argument("--profile", action="store_true",
+                    help="also one profiled run per tree: the budget by part")
     ap.add_argument("--together", action="store_true",
                     help="run each repeat's two runs at the same time (a load that varies falls on "
                          "both alike; on a machine shared with other work)")

@@ -3,12 +3,14 @@
 The `mcap` library's `Writer.add_message` makes a `Message` object and writes it field by field
 (a struct call and a buffer write each, then a seek back for the record length), and its
 message index two struct calls an entry: about 20 us a message, several per event of a run, on
-the recorder's thread but under the same interpreter lock as the run. `PackingWriter.add_messages` writes the same records, one struct call each,
-straight into the writer's chunk in progress, with the same message index entries and statistics
+the recorder's thread but under the same interpreter lock as the run.
+`PackingWriter.add_messages` writes the same records, one struct call each, straight into the
+writer's chunk in progress, with the same message index entries and statistics
 (`Writer.add_message` byte for byte: opcode, length, channel id, sequence 0, log and publish
 time, data), and closes the chunk as `Writer.add_message` would (past ``chunk_size``); the
 message indexes are written as the library writes them, in one struct call each. Everything
-else (schemas, channels, metadata, chunks, indexes, summary, CRCs) is the library's own code.
+else (schemas, channels, metadata, chunks, indexes, summary, CRCs) is the library's own code:
+the file is the one the library writes (tests/test_log_bytes.py).
 
 It reaches into the writer's private state (``_Writer__chunk_builder``, ``_Writer__statistics``
 of the pinned mcap); with an mcap where that is not there it falls back to ``add_message``.
