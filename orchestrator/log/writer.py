@@ -44,6 +44,7 @@ from agent.records import (AGENT_CHANNELS, TOPIC_ERROR, TOPIC_FORMATION, ErrorRe
                            FormationRecord, MessageRecord, StateRecord, dumps, topic)
 
 from .framing import CHECKSUM_KEY, LIBRARY, PROFILE, metadata_checksum
+from .packing import PackingWriter
 from .schema import KINDS, json_schemas
 
 #: Schema name -> the JSON Schema written for its channels (from `schema`, the one declaration).
@@ -147,24 +148,37 @@ class Recorder:
     def release(self, upto_ns: int | None = None) -> None:
         """Write, in order, the held records with log time before ``upto_ns`` (None: all)."""
         held = self._held
+        if not held or (upto_ns is not None and held[0][0] >= upto_ns):
+            return
+        if self._failed is not None:
+            raise self._failed
+        pop = heapq.heappop
+        out = []
         while held and (upto_ns is None or held[0][0] < upto_ns):
-            t, cid, _, _, data = heapq.heappop(held)
-            self._write(cid, t, data)
+            t, cid, _, _, data = pop(held)
+            out.append((cid, t, data))
+        self._write_all(out)
 
     def _write(self, cid: int, t_ns: int, data: bytes) -> None:
         if self._failed is not None:
             raise self._failed
+        self._write_all([(cid, t_ns, data)])
+
+    def _write_all(self, records: list[tuple[int, int, bytes]]) -> None:
+        """Hand ``records`` (channel id, log time, data), in order, to the writer thread."""
+        t_ns = records[-1][1]
         if t_ns > self._last_t:
             self._last_t = t_ns
         q = self._q
-        q.append((cid, t_ns, data))
+        q.extend(records)
         if len(q) > QUEUE_MAX:  # the writer is behind: wait for it (an interrupt may come here)
             with self._cv:
                 self._cv.notify_all()
                 while len(q) > QUEUE_MAX // 2 and self._thread.is_alive():
                     self._cv.wait(0.05)
         if self._tee is not None:
-            self._tee.message(self._topic_of[cid], t_ns, data)
+            for cid, t, data in records:
+                self._tee.message(self._topic_of[cid], t, data)
 
     # ------------------------------------------------------------------ the writer thread
     def _write_loop(self) -> None:
@@ -177,12 +191,15 @@ class Recorder:
                     if not q and not self._stopping:
                         self._cv.wait(POLL_S)
                     stopping = self._stopping
-                while q:
-                    cid, a, b = q.popleft()
-                    if cid is None:
+                while q:   # the messages up to the next metadata record, in one batch
+                    batch = []
+                    while q and q[0][0] is not None:
+                        batch.append(q.popleft())
+                    if batch:
+                        w.add_messages(batch)
+                    if q and q[0][0] is None:   # (more messages may have come meanwhile)
+                        _, a, b = q.popleft()
                         w.add_metadata(a, {"json": b, CHECKSUM_KEY: metadata_checksum(a, b)})
-                    else:
-                        w.add_message(cid, log_time=a, data=b, publish_time=a)
                     dirty = True
                 with self._cv:
                     self._cv.notify_all()  # a producer waiting for room
@@ -203,6 +220,26 @@ class Recorder:
 
     def event(self, ev: EventRecord, src: tuple[int, int] = (0, 0)) -> None:
         self._put(self._evt[ev.agent], ev.t_ns, dumps(ev.to_json()), src)
+
+    def message_data(self, sender: int, t_ns: int, data: bytes, agent: int = 0, index: int = 0) -> None:
+        """`message` of a record already in its log bytes (`agent.records.message_json`);
+        ``agent`` and ``index``: its ``src``."""
+        if self._ordered:
+            heapq.heappush(self._held, (t_ns, self._msg[sender], agent, index, data))
+        else:
+            self._write(self._msg[sender], t_ns, data)
+
+    def event_data(self, agent: int, t_ns: int, data: bytes, index: int = 0) -> None:
+        """`event` of a record already in its log bytes (`agent.records.event_json`); its
+        ``src`` is (``agent``, ``index``)."""
+        if self._ordered:
+            heapq.heappush(self._held, (t_ns, self._evt[agent], agent, index, data))
+        else:
+            self._write(self._evt[agent], t_ns, data)
+
+    def state_data(self, agent: int, t_ns: int, data: bytes) -> None:
+        """`state` of a record already in its log bytes (`agent.records.state_json`)."""
+        self._put(self._st[agent], t_ns, data)
 
     def state(self, st: StateRecord) -> None:
         self._put(self._st[st.agent], st.t_ns, dumps(st.to_json()))
@@ -253,14 +290,15 @@ class Recorder:
             raise interrupt
 
 
-def _writer(f) -> Writer:
-    """The mcap writer of a log: chunk and summary CRCs, and the data section's CRC where the
-    installed mcap can compute it (``enable_data_crcs``)."""
+def _writer(f) -> PackingWriter:
+    """The mcap writer of a log (its messages packed in batches, `packing`): chunk and summary
+    CRCs, and the data section's CRC where the installed mcap can compute it
+    (``enable_data_crcs``)."""
     try:
-        return Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                      enable_crcs=True, enable_data_crcs=True)
+        return PackingWriter(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                             enable_crcs=True, enable_data_crcs=True)
     except TypeError:  # an mcap without the option: chunk and summary CRCs only
-        return Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        return PackingWriter(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
 
 
 def _flush(w: Writer, f) -> None:
