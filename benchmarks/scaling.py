@@ -42,7 +42,6 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 
-from orchestrator.bench.scale import allow_microsteps  # noqa: E402  (predict beyond 32 edges)
 
 #: The families of the study: name -> (the [graph] table without n, words for the table).
 FAMILIES: dict[str, tuple[dict[str, Any], str]] = {
@@ -83,7 +82,6 @@ def run_size(family: str, n: int, horizon: float, rules: list[str], seeds: list[
     from orchestrator.sweep import run_sweep
 
     path = family_scenario_path(family, n, out)
-    allow_microsteps(3 * n)   # |E| of a degree-6 family
     logs = out / f"{family}{n}_h{horizon:g}"
     t0 = time.perf_counter()
     sw = run_sweep(str(path), rules, seeds, horizon=horizon, out_dir=logs, progress=False,
@@ -220,7 +218,6 @@ def estimate(sizes: list[int], rules: list[str], family: str, horizon: float, ou
     rows = []
     for n in sizes:
         sc = load_scenario(str(family_scenario_path(family, n, out)), horizon=horizon)
-        allow_microsteps(len(sc.graph.edges))
         for rule in rules:
             t0 = time.perf_counter()
             c0 = time.process_time()
@@ -250,7 +247,6 @@ def big_run(scenario: str, rule: str, horizon: float, out: Path, target: float =
 
     t0 = time.perf_counter()
     sc = load_scenario(scenario, horizon=horizon)
-    allow_microsteps(len(sc.graph.edges))
     loaded = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), time.process_time()
     res = run_one(sc, rule, out=out, overwrite=True)

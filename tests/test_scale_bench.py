@@ -20,20 +20,24 @@ def test_family_is_6_regular_with_auto_gains(n):
     assert sc.beta == auto_beta(sc.graph.lambda_2) and sc.gamma == auto_gamma(sc.graph.lambda_N)
 
 
-def test_allow_microsteps_only_raises(monkeypatch):
+def test_predict_on_a_graph_of_many_edges_is_not_stopped_by_the_micro_step_bound(tmp_path):
+    """At t = 0 of predict every agent pushes to every neighbour: 2 |E| push arrivals at one
+    instant, each a step back to an earlier phase. They are one micro-step, not 2 |E|: a 6-regular
+    graph of 12 agents (36 edges, 72 arrivals, more than MAX_MICROSTEPS) runs, and its first
+    instant takes a handful of micro-steps."""
+    from orchestrator import simulation
+    from orchestrator.design import design
     from orchestrator.sim import environment
 
-    monkeypatch.setattr(environment, "MAX_MICROSTEPS", 64)
-    scale.allow_microsteps(60)
-    assert environment.MAX_MICROSTEPS == 64 * 2 * 60
-    scale.allow_microsteps(1)
-    assert environment.MAX_MICROSTEPS == 64 * 2 * 60
+    sc = scale.regular_scenario(12, 2e-4)
+    assert 2 * len(sc.graph.edges) > environment.MAX_MICROSTEPS
+    res = simulation.run(sc, design(sc), "predict", simulation.make_swarm("inprocess", 12),
+                         simulation.RunOptions(path=tmp_path / "predict12.mcap", progress=False))
+    # every agent pushed to each of its 6 neighbours at t = 0 at least
+    assert res.diverged is None and res.zeno is None and res.total_messages >= 2 * len(sc.graph.edges)
 
 
 def test_against_n_rows(monkeypatch, capsys):
-    from orchestrator.sim import environment
-
-    monkeypatch.setattr(environment, "MAX_MICROSTEPS", 64)
     res = scale.against_n([12], ["st", "predict"], horizon=2e-3)
     assert [(r["n"], r["rule"]) for r in res["rows"]] == [(12, "st"), (12, "predict")]
     for r in res["rows"]:

@@ -59,18 +59,6 @@ def regular_scenario(n: int, horizon: float) -> Any:
     return scenario_from_dict(data, source=f"bench:regular{n}")
 
 
-def allow_microsteps(n_edges: int) -> None:
-    """Raise the environment's bound on the work scheduled back within one instant to 64 per
-    directed link (never lower). `orchestrator.sim.environment.Environment.schedule` counts each
-    event scheduled at the current instant in an earlier phase against MAX_MICROSTEPS = 64; at
-    t = 0 of ``predict`` every agent pushes to every neighbour, 2 |E| push arrivals, so a graph
-    of more than 32 edges stops there. The bound only stops a run: a run it lets through has
-    the same log."""
-    from ..sim import environment
-
-    environment.MAX_MICROSTEPS = max(environment.MAX_MICROSTEPS, 64 * 2 * n_edges)
-
-
 def against_n(sizes: list[int], rules: list[str], horizon: float = AGAINST_N_HORIZON_S,
               repeat: int = 1, say: Any = None) -> dict[str, Any]:
     """``bench --against-n``: per N and rule, in-process runs of `regular_scenario`: events, wall
@@ -90,7 +78,6 @@ def against_n(sizes: list[int], rules: list[str], horizon: float = AGAINST_N_HOR
         for n in sizes:
             sc = regular_scenario(n, horizon)
             dz = design(sc)
-            allow_microsteps(len(sc.graph.edges))
             for rule in rules:
                 runs = []
                 for k in range(repeat):

@@ -32,9 +32,11 @@ from .release import Footprint, Item, Release
 
 Nbrs = dict[int, tuple[tuple[int, float], ...]]
 
-#: Micro-steps of one instant (work scheduled at the current instant in an earlier phase) before
-#: the run is failed: a rule that keeps to its reading needs a handful (a control event's push,
-#: its arrival, the receiver's push and control event ...).
+#: Micro-steps of one instant before the run is failed: the length of a chain of work that
+#: schedules work at the current instant in an earlier phase, which schedules more, ... A rule
+#: that keeps to its reading needs a handful (a control event's push, its arrival, the receiver's
+#: push and control event ...), however many agents take part: the bound is on the chain's
+#: length, not on how many events each step makes (2|E| push arrivals at t = 0 are one step).
 MAX_MICROSTEPS = 64
 
 #: Phase by value (a tuple index, not the enum's call, on the loop's path).
@@ -65,6 +67,7 @@ class _Job:
     reports: dict[int, wire.Report]
     then: Callable[[dict[int, wire.Report]], None]
     footprint: Footprint
+    depth: int = 0    # the micro-step of its instant that the work which issued it was at
 
 
 class Environment:
@@ -91,7 +94,8 @@ class Environment:
         self._job_of: dict[int, int] = {}
         self._job_ids = itertools.count(1)
         self._released = 0
-        self._micro: dict[int, int] = {}
+        self._depth = 0                      # the micro-step of the work being done
+        self._depth_of: dict[int, int] = {}  # queue sequence number -> its micro-step (if > 0)
         self._on_time = on_time
         self._footprint: Callable[[Event], Footprint] | None = None
         self._outbox: dict[int, bytes] = {}
@@ -105,15 +109,19 @@ class Environment:
         if t_ns < self.now:
             raise ClockError(f"virtual clock: {event!r} scheduled at t = {t_ns} ns, before the "
                              f"current instant {self.now} ns; expected a time >= {self.now} ns")
-        if t_ns == self.now and event.PHASE < self.phase:
-            k = self._micro[t_ns] = self._micro.get(t_ns, 0) + 1
-            if k > MAX_MICROSTEPS:
+        depth = 0
+        if t_ns == self.now:
+            depth = self._depth + (event.PHASE < self.phase)
+            if depth > MAX_MICROSTEPS:
                 raise RunError(f"the work at t = {t_ns} ns did not settle in {MAX_MICROSTEPS} "
                                f"micro-steps (the last: {event!r})")
         if self._within is not None:
             self._check_within(event)
         self._scheduled += 1
-        heapq.heappush(self._queue, (t_ns, event.PHASE, next(self._seq), event))
+        seq = next(self._seq)
+        if depth:
+            self._depth_of[seq] = depth
+        heapq.heappush(self._queue, (t_ns, event.PHASE, seq, event))
 
     def _check_within(self, event: Event) -> None:
         """Under parallel release, work may only make events within its own footprint: what
@@ -151,7 +159,7 @@ class Environment:
         jid = next(self._job_ids)
         self._outbox.update(commands)   # sent with the others of this hand-off (`_send`)
         self._outbox_what.append(what)
-        self._jobs[jid] = _Job(self.now, self.phase, set(commands), {}, then, footprint)
+        self._jobs[jid] = _Job(self.now, self.phase, set(commands), {}, then, footprint, self._depth)
         for i in commands:
             self._job_of[i] = jid
 
@@ -198,6 +206,8 @@ class Environment:
                 jobs0 = len(self._jobs)
                 for g, fp in groups:
                     self.now, self.phase = g[0][0], _PHASES[g[0][1]]
+                    depth_of = self._depth_of
+                    self._depth = max(depth_of.pop(it[2], 0) for it in g) if depth_of else 0
                     self._within = fp if check else None
                     protocol.handle(self, self.now, self.phase, [it[3] for it in g])
                     self._within = None
@@ -236,6 +246,7 @@ class Environment:
         for jid in sorted(done):
             job = self._jobs.pop(jid)
             self.now, self.phase = job.t, _PHASES[job.phase]
+            self._depth = job.depth
             self._within = job.footprint
             job.then(dict(sorted(job.reports.items())))
             self._within = None
@@ -256,7 +267,5 @@ class Environment:
         if t > self._released:
             self._released = t
             self.books.release(t)
-            for k in [k for k in self._micro if k < t]:
-                del self._micro[k]
             if self._on_time is not None:
                 self._on_time(t)
