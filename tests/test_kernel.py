@@ -391,3 +391,30 @@ def test_under_parallel_release_work_may_make_events_only_within_its_footprint()
         env.run(Leaky())
     env = env_of(ScriptedSwarm(lambda i, m: report(i)), PATH3, 100, "sequential")
     env.run(Leaky())      # one group at a time: nothing runs beside it, nothing to check
+
+
+def test_conflict_components_are_those_of_the_pairwise_definition() -> None:
+    """`release._components` joins footprints agent by agent; the groups are those of the
+    definition taken pair by pair (one writes what the other writes or reads), on random
+    footprints, in the same order."""
+    import random
+
+    from orchestrator.sim.release import Footprint, _components
+
+    def pairwise(fps):
+        groups: list[set[int]] = []
+        for a, fa in enumerate(fps):
+            hit = [g for g in groups if any(
+                not fa.writes.isdisjoint(fps[b].writes | fps[b].reads)
+                or not fps[b].writes.isdisjoint(fa.reads) for b in g)]
+            merged = {a}.union(*hit)
+            groups = [g for g in groups if g not in hit] + [merged]
+        return sorted(sorted(g) for g in groups)
+
+    rng = random.Random(1)
+    for _ in range(2000):
+        n_agents = rng.randint(4, 15)
+        fps = [Footprint(frozenset(rng.sample(range(n_agents), rng.randint(0, 3))),
+                         frozenset(rng.sample(range(n_agents), rng.randint(0, 4))))
+               for _ in range(rng.randint(2, 12))]
+        assert _components(fps) == pairwise(fps), fps

@@ -129,7 +129,13 @@ class ConservativeParallel:
 
 
 def _components(fps: list[Footprint]) -> list[list[int]]:
-    """The indexes of ``fps`` grouped by conflict (connected components), in order."""
+    """The indexes of ``fps`` grouped by conflict (connected components), in order.
+
+    Two footprints conflict when one writes an agent the other writes or reads (reads alone do
+    not). So every footprint that writes an agent x is joined with every other that writes or
+    reads x, agent by agent: the cost is the sum of the footprints' sizes, not the number of
+    pairs (at N = 1,000, or under predict where every event reads its neighbours, the pairs
+    were most of a run)."""
     n = len(fps)
     if n == 1:
         return [[0]]
@@ -141,14 +147,22 @@ def _components(fps: list[Footprint]) -> list[list[int]]:
             a = parent[a]
         return a
 
-    for a in range(n):
-        for b in range(a + 1, n):
-            fa, fb = fps[a], fps[b]
-            if not fa.writes.isdisjoint(fb.writes) or not fa.writes.isdisjoint(fb.reads) \
-                    or not fb.writes.isdisjoint(fa.reads):
-                ra, rb = root(a), root(b)
-                if ra != rb:
-                    parent[max(ra, rb)] = min(ra, rb)
+    def join(a: int, b: int) -> None:
+        ra, rb = root(a), root(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+
+    writer: dict[int, int] = {}   # agent -> the first footprint that writes it
+    for a, fp in enumerate(fps):
+        for x in fp.writes:
+            w = writer.setdefault(x, a)
+            if w != a:
+                join(w, a)
+    for a, fp in enumerate(fps):
+        for x in fp.reads:
+            w = writer.get(x)
+            if w is not None and w != a:
+                join(w, a)
     comps: dict[int, list[int]] = {}
     for a in range(n):
         comps.setdefault(root(a), []).append(a)
