@@ -98,14 +98,26 @@ class ConservativeParallel:
         taken_all = W | R                          # agents no further work may write
         out: list[Group] = []
         taken: set[int] = set()                    # sequence numbers handed over
-        items = sorted(queue)
-        k, n = 0, len(items)
-        while k < n:
+        # the queue in order, popped only as far as it is looked at (the rest stays in the heap)
+        items: list[Item] = []
+        pop = heapq.heappop
+        k = 0
+        while True:
+            if k == len(items):
+                if not queue:
+                    break
+                items.append(pop(queue))
             t, ph = items[k][0], items[k][1]
             if t >= horizon_ns:
                 break
             j = k + 1
-            while j < n and items[j][0] == t and items[j][1] == ph:
+            while True:
+                if j == len(items):
+                    if not queue or queue[0][0] != t or queue[0][1] != ph:
+                        break
+                    items.append(pop(queue))
+                if items[j][0] != t or items[j][1] != ph:
+                    break
                 j += 1
             same = items[k:j]
             k = j
@@ -122,9 +134,10 @@ class ConservativeParallel:
                 taken_all |= r
             if len(taken_all) >= n_agents:   # every agent is taken: nothing further can go
                 break
-        if taken:
-            queue[:] = [it for it in queue if it[2] not in taken]
-            heapq.heapify(queue)
+        push = heapq.heappush
+        for it in items:          # what was looked at and not handed over goes back
+            if it[2] not in taken:
+                push(queue, it)
         return out
 
 
