@@ -28,20 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))  # the namespaces' helper, shared with the tests
 
-
-def content_digest(path: Path) -> str:
-    """SHA-256 of a log's content: topic, log time, publish time and payload of every message."""
-    import hashlib
-
-    from mcap.reader import make_reader
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for _, c, m in make_reader(f).iter_messages(log_time_order=True):
-            h.update(c.topic.encode() + b"\0" + m.log_time.to_bytes(8, "little")
-                     + m.publish_time.to_bytes(8, "little") + len(m.data).to_bytes(8, "little")
-                     + m.data)
-    return h.hexdigest()
+from orchestrator.log.digest import content_digest  # noqa: E402
 
 
 def strip(row) -> dict:

@@ -15,31 +15,16 @@ matrix, made by ``tests/test_golden.py``.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import itertools
 import json
 import sys
 import tempfile
 from pathlib import Path
 
+from orchestrator.log.digest import content_digest  # the one definition, re-exported here
+
 #: The rough network of the matrix: delays that reorder, losses, a re-send after the timeout.
 ROUGH = {"delay": {"dist": "uniform", "low": 2e-4, "high": 2e-3}, "loss": 0.1, "retries": 1}
-
-
-def content_digest(path: str | Path) -> str:
-    """SHA-256 over (topic, log time, publish time, data) of every message, in file order."""
-    from mcap.reader import make_reader
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for _, ch, m in make_reader(f).iter_messages():
-            h.update(ch.topic.encode())
-            h.update(m.log_time.to_bytes(8, "little"))
-            h.update(m.publish_time.to_bytes(8, "little"))
-            h.update(len(m.data).to_bytes(8, "little"))
-            h.update(m.data)
-    return h.hexdigest()
-
 
 def small_scenario():
     """A scenario of our own: the paper's plant and gains on a path of 4 agents, seed 0."""

@@ -24,7 +24,6 @@ as `.startup` and `.runs` time theirs:
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import statistics
 import threading
@@ -32,6 +31,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..log.digest import content_digest
 from .common import BenchError
 from .netns import Net, ROOT, children
 from .procfs import cpu_of, memory_kib
@@ -42,22 +42,6 @@ if TYPE_CHECKING:
 
 #: What in a host command's output counts as a problem (start-up storm: there must be none).
 PROBLEMS = ("error", "warning", "Traceback", "refused", "cannot")
-
-
-def content_digest(path: str | Path) -> str:
-    """SHA-256 over (topic, log time, publish time, data) of every message, in file order
-    (the digest of ``benchmarks/log_digests.py``)."""
-    from mcap.reader import make_reader
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for _, ch, m in make_reader(f).iter_messages():
-            h.update(ch.topic.encode())
-            h.update(m.log_time.to_bytes(8, "little"))
-            h.update(m.publish_time.to_bytes(8, "little"))
-            h.update(len(m.data).to_bytes(8, "little"))
-            h.update(m.data)
-    return h.hexdigest()
 
 
 def family(name: str, n: int | None = None, horizon: float | None = None) -> Scenario:
