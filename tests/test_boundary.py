@@ -199,3 +199,33 @@ def test_find_boundary_docstring_example_runs() -> None:
     for t in finder.find(bd.find_boundary, "find_boundary", globs=vars(bd)):
         runner.run(t)
     assert runner.summarize(verbose=False).failed == 0 and runner.summarize(verbose=False).attempted == 2
+
+
+def test_median_and_its_ratio_when_found_boundaries_decide_it() -> None:
+    """Seeds below and above the range still leave a median (and its ratio to tau*) when the
+    middle boundaries were found; with one out of the range in the middle the median is a span."""
+    import dataclasses
+
+    def group(trues):
+        return [dataclasses.replace(bd.find_boundary(None, "et", s, "network.delay", 1e-3, 0.03,
+                                                     probe=scripted(lambda v, t=t: v < t)),
+                                    guaranteed=0.0075) for s, t in enumerate(trues)]
+
+    def summary_row(bs):
+        lines = table_lines(bs)
+        return lines[lines.index("") + 3].split()
+
+    odd = group([5e-4, 1.0, 0.002, 0.014, 0.003])         # < 1 ms, > 30 ms and three found
+    assert [b.status for b in odd[:2]] == [bd.BELOW, bd.ABOVE]
+    mid = odd[4].value                                     # the middle of the five, found
+    assert sorted(b.value for b in odd[2:])[1] == mid
+    row = summary_row(odd)
+    assert row[1:3] == [f"{mid * 1e3:.4g}", "ms"] and "3/5" in row
+    assert row[-1] == f"{mid / 0.0075:.3g}"
+    even = group([5e-4, 0.002, 0.003, 1.0])                # the two middle ones found: their mean
+    row = summary_row(even)
+    assert row[1] == f"{(even[1].value + even[2].value) / 2 * 1e3:.4g}"
+    assert row[-1] == f"{(even[1].value + even[2].value) / 2 / 0.0075:.3g}"
+    span = group([5e-4, 5e-4, 0.002, 0.003])              # < 1 ms in the middle: no value
+    row = summary_row(span)
+    assert row[1:3] == ["<", "1"] and ".." in row and row[-1] == "n/a"

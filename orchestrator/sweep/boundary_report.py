@@ -79,6 +79,8 @@ def table_lines(bs: Sequence[Boundary]) -> list[str]:
             med = statistics.median(vals) if len(vals) == len(group) else None
             g = group[0].guaranteed
             keyed = _ordered(group, unit)
+            if med is None:      # some out of the range: the median when found ones decide it
+                med = _median_found(keyed)
             srows.append([rule, *(f"{v:g}" for _, v in combo),
                           _fmt(med, unit) if med is not None else _median_text(keyed),
                           f"{keyed[0][1]} - {keyed[-1][1]}" if len(keyed) > 1 else keyed[0][1],
@@ -109,21 +111,30 @@ def table_lines(bs: Sequence[Boundary]) -> list[str]:
     return lines
 
 
-def _ordered(group: Sequence[Boundary], unit: str) -> list[tuple[float, str]]:
-    """The boundaries of ``group`` in increasing order, each with its text; one out of the range
-    sorts just outside it (``< lo``, ``> hi``)."""
+def _ordered(group: Sequence[Boundary], unit: str) -> list[tuple[float, str, bool]]:
+    """The boundaries of ``group`` in increasing order, each with its text and whether it was
+    found; one out of the range sorts just outside it (``< lo``, ``> hi``)."""
     keyed = []
     for b in group:
         if b.value is not None:
-            keyed.append((b.value, _fmt(b.value, unit)))
+            keyed.append((b.value, _fmt(b.value, unit), True))
         elif b.status == BELOW:
-            keyed.append((b.lo * (1 - 1e-9), f"< {_fmt(b.lo, unit)}"))
+            keyed.append((b.lo * (1 - 1e-9), f"< {_fmt(b.lo, unit)}", False))
         else:
-            keyed.append((b.hi * (1 + 1e-9), f"> {_fmt(b.hi, unit)}"))
+            keyed.append((b.hi * (1 + 1e-9), f"> {_fmt(b.hi, unit)}", False))
     return sorted(keyed)
 
 
-def _median_text(keyed: list[tuple[float, str]]) -> str:
+def _median_found(keyed: list[tuple[float, str, bool]]) -> float | None:
+    """The median over seeds of `_ordered` boundaries when the middle one (or two) were found,
+    whatever the others: e.g. < lo, 2, 3, 14, > hi has the median 3; None when a boundary out
+    of the range is in the middle."""
+    n = len(keyed)
+    mid = keyed[n // 2: n // 2 + 1] if n % 2 else keyed[n // 2 - 1: n // 2 + 1]
+    return statistics.mean(k[0] for k in mid) if mid and all(k[2] for k in mid) else None
+
+
+def _median_text(keyed: list[tuple[float, str, bool]]) -> str:
     """The median over seeds when some boundaries are out of the range (`_ordered`): an
     inequality when an out-of-range one decides it."""
     n = len(keyed)
