@@ -229,3 +229,22 @@ def test_median_and_its_ratio_when_found_boundaries_decide_it() -> None:
     span = group([5e-4, 5e-4, 0.002, 0.003])              # < 1 ms in the middle: no value
     row = summary_row(span)
     assert row[1:3] == ["<", "1"] and ".." in row and row[-1] == "n/a"
+
+
+def test_the_reply_timeout_line_is_for_rules_that_query() -> None:
+    """A loss search notes how long a lost reply holds a querying rule (st, periodic: mode
+    "scheduled"); et publishes and predict pushes, with no reply to lose: no such line."""
+    import dataclasses
+
+    def searched(rule):
+        b = bd.find_boundary(None, rule, 0, "network.loss", 1e-3, 0.5, probe=scripted(lambda v: v < 0.1))
+        return dataclasses.replace(b, reply_timeout_s=0.008,
+                                   certified={"h_max": 0.009686, "tau_star": 0.007561})
+
+    def notes(bs):
+        return [ln for ln in table_lines(bs) if "lost reply" in ln]
+
+    assert notes([searched("et"), searched("predict")]) == []
+    assert notes([searched("et"), searched("st"), searched("periodic")]) == [
+        "(at the scenario's network: a lost reply holds st, periodic on the old value for the "
+        "reply timeout, 8 ms = 0.83 h_max)"]

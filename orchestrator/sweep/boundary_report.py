@@ -101,14 +101,30 @@ def table_lines(bs: Sequence[Boundary]) -> list[str]:
         c = b0.certified
         lines.append(f"(certificate: a periodic hold of the coupling is stable up to h_max = "
                      f"{_fmt(c['h_max'], 's')}, a uniform delay up to tau* = {_fmt(c['tau_star'], 's')})")
-    for combo in _unique([tuple(b.params.items()) for b in bs]):
+    querying = _querying([b.rule for b in bs])
+    for combo in _unique([tuple(b.params.items()) for b in bs]) if querying else ():
         b = next(x for x in bs if tuple(x.params.items()) == combo)
         if b.reply_timeout_s is not None and b.certified is not None:
             fixed = ", ".join(f"{k} = {v:g}" for k, v in combo) or "the scenario's network"
-            lines.append(f"(at {fixed}: a lost reply holds ST on the old value for the reply "
-                         f"timeout, {_fmt(b.reply_timeout_s, 's')} = "
+            lines.append(f"(at {fixed}: a lost reply holds {', '.join(querying)} on the old value "
+                         f"for the reply timeout, {_fmt(b.reply_timeout_s, 's')} = "
                          f"{b.reply_timeout_s / b.certified['h_max']:.2g} h_max)")
     return lines
+
+
+def _querying(rules: Sequence[str]) -> list[str]:
+    """Those of ``rules`` that query their neighbours at their instants (mode "scheduled"), in
+    order: the reply timeout is theirs; a monitored or predictive rule has no replies to lose."""
+    from agent.rules import RuleError, get_rule
+
+    out = []
+    for r in _unique(rules):
+        try:
+            if get_rule(r).mode == "scheduled":
+                out.append(r)
+        except RuleError:
+            pass
+    return out
 
 
 def _ordered(group: Sequence[Boundary], unit: str) -> list[tuple[float, str, bool]]:
