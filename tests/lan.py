@@ -14,13 +14,13 @@ from __future__ import annotations
 import os
 import random
 import secrets
-import shutil
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from orchestrator.bench.netns import unavailable
 from orchestrator.certs import identity, make_pki
 from orchestrator.sweep import cluster
 from orchestrator.sweep.cluster import DaskExecutor, executor_for
@@ -126,18 +126,8 @@ class Lan:
 
 
 def netns_unavailable() -> str | None:
-    if sys.platform != "linux":
-        return "network namespaces are Linux only"
-    if shutil.which("ip") is None:
-        return "no `ip` command (iproute2) to create network namespaces"
-    if os.geteuid() != 0:
-        return "creating network namespaces needs root"
-    probe = f"fcs-probe-{secrets.token_hex(3)}"
-    r = _ip(["netns", "add", probe], check=False)
-    if r.returncode != 0:
-        return f"`ip netns add` failed: {r.stderr.strip()}"
-    _ip(["netns", "del", probe], check=False)
-    return None
+    """Why network namespaces cannot be made here, or None if they can."""
+    return unavailable()
 
 
 def tls_args(pki: Path, name: str) -> list[str]:
