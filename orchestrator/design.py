@@ -24,10 +24,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Hashable
 
 import numpy as np
 import scipy.linalg
 
+from orchestrator.content_memo import ContentMemo, Unkeyable, array_key, content_key
 from orchestrator.design_conditions import Check, conditions
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario import Scenario
@@ -209,8 +211,28 @@ def _omega_ln(norm_A: float, x: float) -> float:
     return math.log1p(x / norm_A) / norm_A
 
 
+#: Designs kept by the content of what they are computed from (`design_key`).
+_DESIGNS = ContentMemo()
+
+
+def design_key(s: Scenario) -> Hashable:
+    """What decides a scenario's design, as a key (`orchestrator.content_memo`): its name (the
+    design names it), model, observer gain, gains, thresholds and graph; not its seed, initial
+    state, run settings, rule or network, which the design does not read."""
+    return ("design", s.name, array_key(s.A), array_key(s.B), array_key(s.C), array_key(s.G),
+            content_key(tuple(getattr(s, k) for k in _DESIGN_NUMBERS)),
+            content_key(s.graph.n), content_key(s.graph.edges), content_key(s.graph.family))
+
+
+_DESIGN_NUMBERS = ("alpha", "beta", "gamma", "kappa", "mu_e", "mu_E", "a", "tau", "sigma", "m1",
+                   "m2")
+
+
 def design(scenario: Scenario) -> Design:
     """Compute the design of a scenario: the gains and thresholds its agents run with.
+
+    A scenario whose design was computed before with the same content (`design_key`) gets the
+    same `Design` back (it is immutable): a sweep designs each cell.
 
     P from the Riccati equation (32), K = B^T P, the norms and bounds of Theorems 1-4, the
     thresholds mu_e and mu_E (given, or derived), and every condition of the theorems with
@@ -244,6 +266,15 @@ def design(scenario: Scenario) -> Design:
     >>> d.K.shape, d.mu_e, d.mu_E, d.runnable, round(d.lambda_2, 4)
     ((3, 3), 0.45, 0.06, True, 0.5858)
     """
+    try:
+        key = design_key(scenario)
+    except (Unkeyable, RecursionError):
+        return _design(scenario)
+    return _DESIGNS.get(key, lambda: _design(scenario))
+
+
+def _design(scenario: Scenario) -> Design:
+    """`design`, computed."""
     s = scenario
     A, B, C, G = s.A, s.B, s.C, s.G
     n = s.n

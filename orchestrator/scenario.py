@@ -27,7 +27,6 @@ the ranges of m1 and m2, m1 + m2 = 1, 0 < tau, sigma < 0.5.
 
 from __future__ import annotations
 
-import copy
 import math
 import re
 import tomllib
@@ -38,6 +37,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from orchestrator.data_copy import copy_data
 from orchestrator.errors import ScenarioError
 from orchestrator.formation import Formation, derive_h_dot, to_sympy
 from orchestrator.gains import AUTO, auto_beta, auto_gamma
@@ -49,6 +49,7 @@ from orchestrator.scenario_tables import (
     THRESHOLDS, X0_HIGH, X0_LOW, read_control, read_formation, read_graph, read_initial,
     read_model, read_observer, read_rule_params, read_run, read_thresholds, run_rules,
 )
+from orchestrator.scenario_memo import kept_formation, kept_graph, kept_model, kept_observer
 from orchestrator.validate import Problems, readonly
 
 __all__ = [
@@ -184,10 +185,10 @@ class Scenario:
 
     def with_network(self, table: dict | None) -> "Scenario":
         """A copy whose ``[network]`` table is ``table`` (None: no network), validated again."""
-        raw = copy.deepcopy(self._raw)
+        raw = copy_data(self._raw)
         raw.pop("network", None)
         if table is not None:
-            raw["network"] = copy.deepcopy(table)
+            raw["network"] = copy_data(table)
         return _build(raw, self.source, self.name, h_dot_known=self.formation.h_dot)
 
     def to_dict(self) -> dict:
@@ -336,7 +337,7 @@ def load_scenario(source: str | Path | None = None, **overrides) -> Scenario:
 
 def scenario_from_dict(data: dict, source: str = "dict") -> Scenario:
     """Validate a scenario given as data in the TOML layout (e.g. :meth:`Scenario.to_dict`)."""
-    return _build(copy.deepcopy(data), source, str(data.get("name", source)))
+    return _build(copy_data(data), source, str(data.get("name", source)))
 
 
 _OVERRIDE_KEYS = ("seed",) + tuple(RUN_DEFAULTS)
@@ -348,7 +349,7 @@ def _apply_overrides(raw: dict, overrides: dict) -> dict:
         raise TypeError(
             f"unknown override(s) {sorted(unknown)}; expected some of {list(_OVERRIDE_KEYS)}"
         )
-    raw = copy.deepcopy(raw)
+    raw = copy_data(raw)
     for key, value in overrides.items():
         if value is None:
             continue
@@ -375,19 +376,19 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
         raise ScenarioError([("scenario", raw, "expected a table")], source)
     t = _tables(p, raw)
     name, description = _header(p, raw, default_name)
-    model = read_model(p, t["model"], "model" in raw)
-    G, poles = read_observer(p, t["observer"], "observer" in raw, model)
+    model = kept_model(p, t["model"], "model" in raw)
+    G, poles = kept_observer(p, t["observer"], "observer" in raw, model)
     control = read_control(p, t["control"], "control" in raw)
     th = read_thresholds(p, t["thresholds"], "thresholds" in raw)
     seed0 = t["initial"].get("seed")
-    graph = read_graph(p, t["graph"], "graph" in raw,
+    graph = kept_graph(p, t["graph"], "graph" in raw,
                        seed0 if isinstance(seed0, int) and not isinstance(seed0, bool)
                        and seed0 >= 0 else None)
     _auto_gains(p, control, graph)
     N = graph.n if graph is not None else None
     run = read_run(p, t["run"])
     rule_params = read_rule_params(p, t["rule"], run.rule)
-    formation = read_formation(p, t["formation"], "formation" in raw, model, N, run.horizon,
+    formation = kept_formation(p, t["formation"], "formation" in raw, model, N, run.horizon,
                                h_dot_known)
     seed, x0, xhat0 = read_initial(p, t["initial"], "initial" in raw, N, model.n)
     network = read_network(p, raw.get("network"), seed, N)
@@ -400,7 +401,7 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
     assert graph is not None and formation is not None and x0 is not None and xhat0 is not None
     assert run.horizon is not None and run.rule is not None
 
-    clean = copy.deepcopy(raw)
+    clean = copy_data(raw)
     return Scenario(
         name=name, description=description, source=source,
         A=readonly(A), B=readonly(B), C=readonly(C), G=readonly(G),

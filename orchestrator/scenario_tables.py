@@ -12,6 +12,7 @@ description, is checked first by :mod:`orchestrator.scenario`).
 
 from __future__ import annotations
 
+import functools
 import types
 from typing import Any, Mapping, NamedTuple
 
@@ -503,7 +504,7 @@ def read_initial(p: Problems, ini: dict, present: bool, N: int | None, n: int | 
     if N is not None and n is not None:
         drawn = None
         if seed is not None:
-            drawn = np.random.default_rng(seed).uniform(X0_LOW, X0_HIGH, (N, n))
+            drawn = initial_draw(seed, N, n)
         if "x" in ini:
             x0 = _agents_matrix(p, "initial.x", ini["x"], N, n)
             if x0 is not None and drawn is not None and not np.allclose(x0, drawn, rtol=0, atol=1e-12):
@@ -517,6 +518,16 @@ def read_initial(p: Problems, ini: dict, present: bool, N: int | None, n: int | 
         else:
             xhat0 = np.zeros((N, n))
     return seed, x0, xhat0
+
+
+@functools.lru_cache(maxsize=64)
+def initial_draw(seed: int, N: int, n: int) -> np.ndarray:
+    """x(0) drawn from ``seed``: U(X0_LOW, X0_HIGH), one (N, n) draw of
+    ``numpy.random.default_rng(seed)``; kept per (seed, N, n) and read-only (a sweep draws each
+    seed's once per cell)."""
+    x = np.random.default_rng(seed).uniform(X0_LOW, X0_HIGH, (N, n))
+    x.setflags(write=False)
+    return x
 
 
 def _agents_matrix(p: Problems, name: str, value: object, N: int, n: int) -> np.ndarray | None:

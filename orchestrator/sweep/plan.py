@@ -69,8 +69,9 @@ def plan_cells(base: Any, rules: Sequence[str], seeds: Sequence[int], params: di
         tag = tag_of(combo)
         for seed in seeds:
             dz = None
+            seeded = base.with_overrides(seed=seed)
             for rule in rules:
-                sc = scenario_with(base.with_overrides(seed=seed), combo, rule)
+                sc = scenario_with(seeded, combo, rule)
                 if dz is None:  # the design does not depend on the rule
                     dz = design(sc)
                     require_runnable(dz)
