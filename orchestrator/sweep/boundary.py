@@ -32,246 +32,33 @@ installed); the other parameters have no certified value (``n/a``).
 
 from __future__ import annotations
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Generator, Sequence
 
-from ..errors import OrchestratorError, ScenarioError
-from .bisection import ABOVE, BELOW, FOUND, Found, search  # noqa: F401 (the statuses: part of this API)
+from ..errors import ScenarioError
+from .bisection import ABOVE, BELOW, FOUND, Found, search
+# what a search finds, and the scenarios of its probes: defined there, importable from here
+from .boundary_result import (
+    DIVERGED, OUTAGE_PERIOD_S, SEARCHABLE, SETTLES, UNSETTLED, Boundary, Probe, Searchable,
+    outcome_of, settles,
+)
+from .boundary_scenarios import (
+    certificate_values, check_parameter, guaranteed, log_glob, probe_tag, reply_timeout_s,
+    scenario_at,
+)
 
-#: Outcomes of a probe: it settled (the predicate holds), it ran to the end without settling, or
-#: its formation diverged (the run stopped there).
-SETTLES, UNSETTLED, DIVERGED = "settles", "unsettled", "diverged"
-
-#: The period of the outages ``network.outage_duty`` makes (seconds): every link is down for the
-#: first ``duty`` fraction of each period, from t = 0.
-OUTAGE_PERIOD_S = 0.1
-
-
-@dataclass(frozen=True)
-class Searchable:
-    """A parameter the boundary search can vary: its default range, which end is bad, its unit,
-    and what it means."""
-
-    lo: float
-    hi: float
-    worse: str            # "up": runs fail as it grows; "down": as it shrinks
-    unit: str             # "s", "" (a fraction), "B/s", "messages"
-    help: str
+__all__ = [
+    "ABOVE", "BELOW", "DIVERGED", "FOUND", "OUTAGE_PERIOD_S", "SEARCHABLE", "SETTLES", "UNSETTLED",
+    "Boundary", "Found", "Probe", "Searchable", "certificate_values", "check_parameter",
+    "find_boundaries", "find_boundary", "guaranteed", "log_glob", "outcome_of", "probe_tag",
+    "reply_timeout_s", "scenario_at", "search", "settles",
+]
 
 
-#: Parameters `find_boundary` can search (the sweep's network parameters, and two derived ones).
-SEARCHABLE: dict[str, Searchable] = {
-    "network.delay": Searchable(1e-4, 0.1, "up", "s", "one-way delay of every message (s)"),
-    "network.loss": Searchable(1e-3, 0.9, "up", "", "probability that a message is lost"),
-    "network.bandwidth": Searchable(1e3, 1e6, "down", "B/s",
-                                    "bytes/s per link (a message takes size / bandwidth to send)"),
-    "network.burst": Searchable(1.0, 100.0, "up", "messages",
-                                "mean length of a loss burst, in messages of a link: a "
-                                "Gilbert-Elliott chain (all lost in the bad state, none in the "
-                                "good one) with the long-run loss of network.loss (needed, "
-                                "e.g. --param network.loss=0.05)"),
-    "network.outage_duty": Searchable(0.01, 0.9, "up", "",
-                                      f"fraction of each {OUTAGE_PERIOD_S * 1e3:g} ms during which "
-                                      "every link is down (from its start)"),
-}
-
-
-def settles(row: Any) -> bool:
-    """The predicate of a boundary search, on a sweep row (`SweepRow`): the run did not diverge
-    and its D(t) stayed within 5 % of D(0) from some grid instant to the horizon (``settle5%D0``
-    is a time). It depends on the horizon."""
-    return row.diverged_at is None and row.settling_5pct_D0 is not None
-
-
-def outcome_of(row: Any) -> str:
-    """`SETTLES`, `DIVERGED` or `UNSETTLED` for a sweep row."""
-    if settles(row):
-        return SETTLES
-    return DIVERGED if row.diverged_at is not None else UNSETTLED
-
-
-@dataclass(frozen=True)
-class Probe:
-    """One run of a search: the parameter's value and what the run did."""
-
-    value: float
-    outcome: str                         # SETTLES, UNSETTLED or DIVERGED
-    settling_s: float | None = None      # settle5%D0
-    D_final: float | None = None
-    diverged_at: float | None = None
-    log: str = ""
-    wall_time_s: float = 0.0
-
-    @property
-    def settled(self) -> bool:
-        return self.outcome == SETTLES
-
-    @classmethod
-    def of_row(cls, value: float, row: Any) -> "Probe":
-        """The probe of a finished sweep row."""
-        return cls(value, outcome_of(row), row.settling_5pct_D0, row.D_final, row.diverged_at,
-                   row.log, row.wall_time_s)
-
-
-@dataclass(frozen=True)
-class Boundary:
-    """Where one (rule, seed, fixed parameters) stops settling along ``parameter``.
-
-    ``status``: `FOUND` (``settled_at`` and ``failed_at`` bracket it), `BELOW` (the boundary is
-    below ``lo``: the run fails there already, or for ``worse = "down"`` settles there), `ABOVE`
-    (it is above ``hi``). ``probes`` are in the order they were run.
-    """
-
-    rule: str
-    seed: int | None
-    parameter: str
-    params: dict
-    lo: float
-    hi: float
-    rel_tol: float
-    horizon: float
-    status: str
-    settled_at: float | None
-    failed_at: float | None
-    non_monotone: bool
-    probes: tuple[Probe, ...]
-    guaranteed: float | None = None      # the certificate's value for the parameter, if any
-    certified: dict | None = None        # the certificate's h_max and tau_star (s), if any
-    reply_timeout_s: float | None = None  # ST's reply timeout at the fixed parameters (s)
-
-    @property
-    def runs(self) -> int:
-        return len(self.probes)
-
-    @property
-    def bracket(self) -> tuple[float, float] | None:
-        """(low, high) values around the boundary, or None when it is out of the range."""
-        if self.settled_at is None or self.failed_at is None:
-            return None
-        return (min(self.settled_at, self.failed_at), max(self.settled_at, self.failed_at))
-
-    @property
-    def value(self) -> float | None:
-        """The bracket's midpoint (the boundary to +-rel_tol), or None out of the range."""
-        b = self.bracket
-        return None if b is None else (b[0] + b[1]) / 2
-
-    @property
-    def ratio(self) -> float | None:
-        """The boundary over the certificate's guaranteed value, when both exist."""
-        v = self.value
-        return None if v is None or not self.guaranteed else v / self.guaranteed
-
-    @property
-    def failure(self) -> str | None:
-        """What the first failing probe next to the boundary did (`UNSETTLED` or `DIVERGED`);
-        out of the range, what the probe at the good end did when it failed."""
-        if self.failed_at is None:
-            first = self.probes[0] if self.probes else None
-            return first.outcome if first is not None and not first.settled else None
-        for p in self.probes:
-            if self.failed_at is not None and p.value == self.failed_at:
-                return p.outcome
-        return None
-
-    def to_json(self) -> dict:
-        """The boundary as a JSON object."""
-        return {"rule": self.rule, "seed": self.seed, "parameter": self.parameter,
-                "params": dict(self.params), "range": [self.lo, self.hi], "rel_tol": self.rel_tol,
-                "horizon": self.horizon, "status": self.status, "value": self.value,
-                "bracket": list(self.bracket) if self.bracket else None,
-                "settled_at": self.settled_at, "failed_at": self.failed_at,
-                "non_monotone": self.non_monotone, "runs": self.runs,
-                "guaranteed": self.guaranteed, "ratio": self.ratio, "certificate": self.certified,
-                "reply_timeout_s": self.reply_timeout_s,
-                "probes": [{"value": p.value, "outcome": p.outcome, "settling_s": p.settling_s,
-                            "D_final": p.D_final, "diverged_at": p.diverged_at, "log": p.log,
-                            "wall_time_s": p.wall_time_s} for p in self.probes]}
-
-
-# ------------------------------------------------------------------------------- the scenarios
-def check_parameter(parameter: str, option: str = "--find-boundary") -> Searchable:
-    """The `Searchable` of ``parameter``; `ScenarioError` naming the ones there are otherwise."""
-    if parameter not in SEARCHABLE:
-        raise ScenarioError([(option, parameter,
-                              f"expected a parameter the search can vary: {', '.join(SEARCHABLE)}")],
-                            option)
-    return SEARCHABLE[parameter]
-
-
-def scenario_at(base: Any, parameter: str, value: float, params: dict[str, Any], rule: str,
-                seed: int | None) -> Any:
-    """``base`` for ``rule`` and ``seed``, the fixed sweep ``params`` set (`scenario_with`) and
-    ``parameter`` = ``value``, validated."""
-    from ..scenario import scenario_from_dict
-    from .params import scenario_with
-
-    sc = base.with_overrides(seed=seed) if seed is not None else base
-    if parameter in ("network.delay", "network.loss", "network.bandwidth"):
-        return scenario_with(sc, {**params, parameter: value}, rule)
-    sc = scenario_with(sc, params, rule)
-    data = sc.to_dict()
-    net = dict(data.get("network") or {})
-    if parameter == "network.burst":
-        loss = net.get("loss", 0.0)
-        if not isinstance(loss, (int, float)) or not 0 < loss <= 0.5:
-            raise ScenarioError([("network.loss", loss if isinstance(loss, (int, float)) else "a table",
-                                  "expected a probability in (0, 0.5] for network.burst to keep "
-                                  "(e.g. --param network.loss=0.05)")], "--find-boundary")
-        if value < 1:
-            raise ScenarioError([("network.burst", value, "expected a mean burst length >= 1 "
-                                  "message")], "--find-boundary")
-        p_bg = 1.0 / value
-        net["loss"] = {"model": "gilbert", "p_good_bad": min(1.0, loss * p_bg / (1 - loss)),
-                       "p_bad_good": p_bg, "loss_good": 0.0, "loss_bad": 1.0}
-    elif parameter == "network.outage_duty":
-        if not 0 < value < 1:
-            raise ScenarioError([("network.outage_duty", value, "expected a fraction in (0, 1)")],
-                                "--find-boundary")
-        periods = int(math.ceil(sc.horizon / OUTAGE_PERIOD_S))
-        net["outages"] = list(net.get("outages") or []) + [
-            {"agent": i, "from": k * OUTAGE_PERIOD_S, "to": (k + value) * OUTAGE_PERIOD_S}
-            for k in range(periods) for i in range(1, sc.n_agents + 1)]
-    data["network"] = net
-    return scenario_from_dict(data, source=f"{sc.source} with {parameter} = {value:g}")
-
-
-def certificate_values(scenario: Any) -> dict[str, float] | None:
-    """The certificate's ``h_max`` and ``tau_star`` (s) for ``scenario``, or None when
-    `orchestrator.certificate` is not installed or does not apply (imported here, when asked)."""
-    try:
-        from ..certificate import certificate  # type: ignore[import-not-found]
-    except ImportError:
-        return None
-    try:
-        c = certificate(scenario)
-    except OrchestratorError:
-        return None
-    return {"h_max": float(c.h_max), "tau_star": float(c.tau_star)}
-
-
-def guaranteed(parameter: str, certified: dict[str, float] | None) -> float | None:
-    """What the certificate guarantees for ``parameter``: tau* (s) for the delay; None for the
-    other parameters (no certified loss, bandwidth, burst or outage), or without a certificate."""
-    if parameter != "network.delay" or not certified:
-        return None
-    tau = certified.get("tau_star")
-    return tau if tau is not None and math.isfinite(tau) and tau > 0 else None
-
-
-def reply_timeout_s(scenario: Any) -> float | None:
-    """The ST reply timeout of ``scenario``'s network (s), None without one: how long a lost
-    reply keeps its querier on the old value."""
-    net = getattr(scenario, "network", None)
-    if net is None:
-        return None
-    pairs = [(i, j) for i, j, _ in scenario.graph.edges] + [(j, i) for i, j, _ in scenario.graph.edges]
-    return net.reply_timeout(pairs) / 1e9
-
-
-# ------------------------------------------------------------------------------- running
 @dataclass
 class _Job:
     """One search under way: its generator, the values of its current batch, its probes."""
@@ -286,15 +73,6 @@ class _Job:
     probes: list[Probe] = field(default_factory=list)
     found: Found | None = None
 
-
-def _tag(params: dict[str, Any], parameter: str, value: float) -> str:
-    return "".join(f"_{k}-{v:g}" for k, v in {**params, parameter: value}.items())
-
-
-def log_glob(name: str, rule: str, seed: int | None, params: dict[str, Any], parameter: str) -> str:
-    """The file names of a search's logs in its directory (for the refusal to overwrite)."""
-    fixed = "".join(f"_{k}-{v:g}" for k, v in params.items())
-    return f"{name}_{rule}_seed{seed}{fixed}_{parameter}-*.mcap"
 
 
 def find_boundaries(base: Any, rules: Sequence[str], seeds: Sequence[int | None], parameter: str,
@@ -400,7 +178,7 @@ def find_boundaries(base: Any, rules: Sequence[str], seeds: Sequence[int | None]
         sc = scenario_at(base, parameter, value, j.params, j.rule, j.seed)
         dz = design(sc)
         require_runnable(dz)
-        tag = _tag(j.params, parameter, value)
+        tag = probe_tag(j.params, parameter, value)
         return Cell(j.rule, j.seed, {**j.params, parameter: value}, sc, dz, transport,
                     out / f"{sc.name}_{j.rule}_seed{j.seed}{tag}.mcap", tag)
 
@@ -445,75 +223,26 @@ def find_boundaries(base: Any, rules: Sequence[str], seeds: Sequence[int | None]
                 Probe.of_row(v, run_cell(make_cell(j, v)))
             queue[:0] = record(j, k, p)
     else:
-        _run_pool(queue, jobs, make_cell, record)
-    return [results[j.key] for j in jobs_list]
+        from ..errors import RunError
+        from .execute import fork_runs
 
+        def take() -> tuple[Any, tuple[_Job, int, float, Any]] | None:
+            if not queue:
+                return None
+            j, k, v = queue.pop(0)
+            cell = make_cell(j, v)
+            return cell, (j, k, v, cell)
 
-#: The cells of the probes under way, by slot: set before a worker forks, read by it.
-_SLOTS: dict[int, Any] = {}
-
-
-def _worker(slot: int, conn: Any) -> None:
-    """A forked worker: run the cell of ``slot``, send its row (or what went wrong) and exit."""
-    from .execute import send_row
-
-    send_row(_SLOTS[slot], conn)
-
-
-def _run_pool(queue: list, jobs: int, make_cell: Callable, record: Callable) -> None:
-    """Run the probes of ``queue`` (and those `record` adds) in up to ``jobs`` forked workers,
-    each started as soon as a slot is free, as `orchestrator.sweep.execute.LocalPool` does
-    for a sweep (SIGINT to the runs in flight when stopped early)."""
-    import multiprocessing
-    import os
-    import signal
-    from multiprocessing.connection import wait
-
-    from ..errors import RunError
-
-    ctx = multiprocessing.get_context("fork")
-    running: dict[int, tuple[Any, Any, Any, int, float]] = {}
-    slot = 0
-    try:
-        while queue or running:
-            while queue and len(running) < jobs:
-                j, k, v = queue.pop(0)
-                _SLOTS[slot] = make_cell(j, v)
-                recv, send = ctx.Pipe(duplex=False)
-                proc = ctx.Process(target=_worker, args=(slot, send), daemon=True)
-                proc.start()
-                send.close()
-                running[slot] = (proc, recv, j, k, v)
-                slot += 1
-            ready = wait([r[1] for r in running.values()])
-            for s, (proc, recv, j, k, v) in list(running.items()):
-                if recv not in ready:
-                    continue
-                try:
-                    kind, value = recv.recv()
-                except EOFError:
-                    proc.join()
-                    kind, value = "error", f"its worker process ended with exit code {proc.exitcode}"
-                proc.join()
-                recv.close()
-                del running[s]
-                cell = _SLOTS.pop(s)
+        runs = fork_runs(take, jobs)
+        try:
+            for (j, k, v, cell), kind, value in runs:
                 if kind != "row":
                     raise RunError(f"run {j.rule}, seed {j.seed}{cell.shown_params} ({cell.path}): {value}")
                 queue[:0] = record(j, k, Probe.of_row(v, value))
-    finally:
-        for proc, *_ in running.values():
-            try:
-                os.kill(proc.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-        for proc, recv, *_ in running.values():
-            proc.join(10.0)
-            if proc.is_alive():
-                proc.kill()
-                proc.join()
-            recv.close()
-        _SLOTS.clear()
+        finally:
+            runs.close()
+    return [results[j.key] for j in jobs_list]
+
 
 
 def find_boundary(base_scenario: Any, rule: str, seed: int | None, parameter: str,

@@ -15,6 +15,7 @@ fails, or is interrupted, keeps its log (finished, with its error record) as
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import multiprocessing
 import os
 import time
@@ -77,13 +78,16 @@ def describe_failure(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-#: The cells of the parallel sweep being run: set before the workers fork, read by them by index.
-_CELLS: list[Cell] = []
+#: The cells of the runs under way in forked workers, by slot: set before a worker forks, read by
+#: it (a cell is not pickled: it holds compiled expressions).
+_CELLS: dict[int, Cell] = {}
+_SLOTS = itertools.count()
 
 
-def _worker(k: int, conn: Any) -> None:
-    """A forked worker: run cell k, send its row (or what went wrong, as text) and exit."""
-    send_row(_CELLS[k], conn)
+def _worker(slot: int, conn: Any) -> None:
+    """A forked worker: run the cell of ``slot``, send its row (or what went wrong, as text) and
+    exit."""
+    send_row(_CELLS[slot], conn)
 
 
 def send_row(cell: Cell, conn: Any) -> None:
@@ -133,54 +137,80 @@ class LocalPool:
 
     def _parallel(self, cells: list[Cell],
                   on_start: Callable[[int], None] | None) -> Iterator[Outcome]:
-        import signal
-        from multiprocessing.connection import wait
-
-        # a run's imports made once here, before the forks, rather than again in every worker
-        # (importing opens no session and starts no thread)
-        from .. import simulation  # noqa: F401
-
-        global _CELLS
-        _CELLS = cells
-        ctx = multiprocessing.get_context("fork")
-        running: dict[int, tuple[Any, Any]] = {}
-        started = finished = 0
+        pending = iter(enumerate(cells))
+        runs = fork_runs(lambda: next(((cell, k) for k, cell in pending), None), self.jobs, on_start)
         try:
-            while finished < len(cells):
-                while started < len(cells) and len(running) < self.jobs:
-                    recv, send = ctx.Pipe(duplex=False)
-                    proc = ctx.Process(target=_worker, args=(started, send), daemon=True)
-                    proc.start()
-                    send.close()
-                    running[started] = (proc, recv)
-                    if on_start is not None:
-                        on_start(started)
-                    started += 1
-                ready = wait([recv for _, recv in running.values()])
-                for k, (proc, recv) in sorted(running.items()):
-                    if recv not in ready:
-                        continue
-                    try:
-                        kind, value = recv.recv()
-                    except EOFError:
-                        proc.join()
-                        kind, value = "error", f"its worker process ended with exit code {proc.exitcode}"
-                    proc.join()
-                    recv.close()
-                    del running[k]
-                    finished += 1
-                    yield Outcome(k, row=value) if kind == "row" else Outcome(k, error=value)
+            for k, kind, value in runs:
+                yield Outcome(k, row=value) if kind == "row" else Outcome(k, error=value)
         finally:
-            for proc, _ in running.values():
+            runs.close()
+
+
+def fork_runs(take: Callable[[], tuple[Cell, Any] | None], jobs: int,
+              on_start: Callable[[Any], None] | None = None) -> Iterator[tuple[Any, str, Any]]:
+    """Run cells in up to ``jobs`` forked workers, one process per run: whenever a worker is
+    free, ``take()`` gives the next ``(cell, tag)`` to start (None: none for now; it is asked
+    again after each run ends, so what the caller adds meanwhile starts then). Yields
+    ``(tag, "row", row)`` or ``(tag, "error", what went wrong)`` as each run ends, in the order
+    they end; ends when no run is under way and ``take()`` gives none. ``on_start(tag)`` is told
+    of each run as it starts.
+
+    Closing the iterator early (an error, Ctrl-C) sends SIGINT to the runs in flight, which
+    finish their logs as interrupted (at `failed_path`), and waits for them (a worker that does
+    not end in 10 s is killed, and its partial log removed); no further run starts. No Zenoh
+    session or other thread may be open here when the workers fork."""
+    import signal
+    from multiprocessing.connection import wait
+
+    # a run's imports made once here, before the forks, rather than again in every worker
+    # (importing opens no session and starts no thread)
+    from .. import simulation  # noqa: F401
+
+    ctx = multiprocessing.get_context("fork")
+    running: dict[int, tuple[Any, Any, Any]] = {}
+    try:
+        while True:
+            while len(running) < jobs:
+                nxt = take()
+                if nxt is None:
+                    break
+                cell, tag = nxt
+                slot = next(_SLOTS)
+                _CELLS[slot] = cell
+                recv, send = ctx.Pipe(duplex=False)
+                proc = ctx.Process(target=_worker, args=(slot, send), daemon=True)
+                proc.start()
+                send.close()
+                running[slot] = (proc, recv, tag)
+                if on_start is not None:
+                    on_start(tag)
+            if not running:
+                return
+            ready = wait([recv for _, recv, _ in running.values()])
+            for slot, (proc, recv, tag) in sorted(running.items()):
+                if recv not in ready:
+                    continue
                 try:
-                    os.kill(proc.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-            for k, (proc, recv) in running.items():
-                proc.join(10.0)
-                if proc.is_alive():  # killed: its log was never finished; none is left
-                    proc.kill()
+                    kind, value = recv.recv()
+                except EOFError:
                     proc.join()
-                    partial_path(Path(cells[k].path)).unlink(missing_ok=True)
+                    kind, value = "error", f"its worker process ended with exit code {proc.exitcode}"
+                proc.join()
                 recv.close()
-            _CELLS = []
+                del running[slot]
+                del _CELLS[slot]
+                yield tag, kind, value
+    finally:
+        for proc, _, _ in running.values():
+            try:
+                os.kill(proc.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        for slot, (proc, recv, _) in running.items():
+            proc.join(10.0)
+            if proc.is_alive():  # killed: its log was never finished; none is left
+                proc.kill()
+                proc.join()
+                partial_path(Path(_CELLS[slot].path)).unlink(missing_ok=True)
+            recv.close()
+            _CELLS.pop(slot, None)
