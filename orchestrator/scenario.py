@@ -4,9 +4,11 @@ The file layout is that of ``orchestrator/scenarios/paper.toml`` (the paper's Se
 the default). :func:`load_scenario` collects every problem it finds and raises them together as
 one :class:`~orchestrator.errors.ScenarioError`, each naming its field as a dotted path
 (``model.B``, ``graph.edges[3]``, ``formation.h[1]``; list indices are 0-based as in the file),
-the value, and what was expected. The layout of the file (sections, keys) is checked here; each
-table is then read by its own function of :mod:`orchestrator.scenario_tables`, all adding their
-problems to one collector (:class:`orchestrator.validate.Problems`). The linear-system tests are
+the value, and what was expected. The layout of the file (sections, keys) is checked first
+(:mod:`orchestrator.scenario_layout`); each table is then read by its own function of
+:mod:`orchestrator.scenario_tables`, all adding their problems to one collector
+(:class:`orchestrator.validate.Problems`); the costly ones are read once per content
+(:mod:`orchestrator.scenario_memo`). TOML output is :mod:`orchestrator.scenario_toml`. The linear-system tests are
 in :mod:`orchestrator.lti`, the formation and condition (15) in :mod:`orchestrator.formation`.
 
 What is refused (a run cannot be meaningful without it): malformed or non-finite numbers,
@@ -27,8 +29,6 @@ the ranges of m1 and m2, m1 + m2 = 1, 0 < tau, sigma < 0.5.
 
 from __future__ import annotations
 
-import math
-import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -44,12 +44,13 @@ from orchestrator.gains import AUTO, auto_beta, auto_gamma
 from orchestrator.graphs import Graph
 from orchestrator.lti import place_observer
 from orchestrator.network import NetworkSpec, read_network
-from orchestrator.scenario_tables import (
-    BOTH, CLOCK_RESOLUTION, FAMILY_KEYS, MAX_AGENTS, MAX_HORIZON, READINGS_14, RUN_ALIASES, RUN_DEFAULTS,
-    THRESHOLDS, X0_HIGH, X0_LOW, read_control, read_formation, read_graph, read_initial,
-    read_model, read_observer, read_rule_params, read_run, read_thresholds, run_rules,
-)
+from orchestrator.scenario_layout import header, tables
 from orchestrator.scenario_memo import kept_formation, kept_graph, kept_model, kept_observer
+from orchestrator.scenario_tables import (
+    BOTH, CLOCK_RESOLUTION, MAX_AGENTS, MAX_HORIZON, READINGS_14, RUN_ALIASES, RUN_DEFAULTS, X0_HIGH,
+    X0_LOW, read_control, read_initial, read_rule_params, read_run, read_thresholds, run_rules,
+)
+from orchestrator.scenario_toml import to_toml as _to_toml
 from orchestrator.validate import Problems, readonly
 
 __all__ = [
@@ -68,24 +69,6 @@ __all__ = [
     "to_sympy",
     "place_observer",
 ]
-
-#: The sections of a file and their keys (None: a top-level value, not a table).
-_SECTIONS = {
-    "name": None,
-    "description": None,
-    "model": ("A", "B", "C"),
-    "observer": ("G", "poles"),
-    "control": ("alpha", "beta", "gamma", "kappa"),
-    "thresholds": THRESHOLDS,
-    "graph": ("n", "edges", "family") + FAMILY_KEYS,
-    "formation": ("h", "h_dot", "v", "planar"),
-    "initial": ("seed", "x", "x_hat"),
-    "run": tuple(RUN_DEFAULTS),
-    "rule": (),  # any keys: the rules of the run check them
-    "network": (),  # checked by orchestrator.network.read_network
-}
-_ANY_KEYS = ("rule", "network")
-_REQUIRED_SECTIONS = ("model", "observer", "control", "thresholds", "graph", "formation", "initial")
 
 
 # ---- the scenario -------------------------------------------------------------------------
@@ -374,8 +357,8 @@ def _build(raw: dict, source: str, default_name: str, h_dot_known=None) -> Scena
     p = Problems()
     if not isinstance(raw, dict):
         raise ScenarioError([("scenario", raw, "expected a table")], source)
-    t = _tables(p, raw)
-    name, description = _header(p, raw, default_name)
+    t = tables(p, raw)
+    name, description = header(p, raw, default_name)
     model = kept_model(p, t["model"], "model" in raw)
     G, poles = kept_observer(p, t["observer"], "observer" in raw, model)
     control = read_control(p, t["control"], "control" in raw)
@@ -447,91 +430,3 @@ def read_planar(p: Problems, t: dict, n: int | None) -> tuple[int, int] | None:
         p.add("formation.planar", v, f"expected two different state components in {top}, e.g. [1, 2]")
         return None
     return (v[0], v[1])
-
-
-# ---- the layout of the file ------------------------------------------------------------
-
-def _tables(p: Problems, raw: dict) -> dict[str, dict]:
-    """Unknown keys, missing sections, sections that are not tables; every section as a dict
-    (empty when absent or not a table)."""
-    for key in raw:
-        if key not in _SECTIONS:
-            p.add(key, raw[key], f"unknown key; expected one of {', '.join(_SECTIONS)}")
-    sec: dict[str, dict] = {}
-    for name, keys in _SECTIONS.items():
-        if keys is None:
-            continue
-        value = raw.get(name)
-        if value is None:
-            if name in _REQUIRED_SECTIONS:
-                p.add(name, None, f"missing section [{name}]")
-            sec[name] = {}
-            continue
-        if not isinstance(value, dict):
-            p.add(name, value, f"expected a table [{name}]")
-            sec[name] = {}
-            continue
-        if name not in _ANY_KEYS:
-            aliases = RUN_ALIASES if name == "run" else {}
-            for key in value:
-                if key not in keys and key not in aliases:
-                    p.add(f"{name}.{key}", value[key],
-                          f"unknown key; expected one of {', '.join(keys)}")
-        sec[name] = value
-    return sec
-
-
-def _header(p: Problems, raw: dict, default_name: str) -> tuple[str, str]:
-    """(name, description)."""
-    name = raw.get("name", default_name)
-    if not isinstance(name, str) or not name:
-        p.add("name", name, "expected a non-empty string")
-        name = default_name
-    description = raw.get("description", "")
-    if not isinstance(description, str):
-        p.add("description", description, "expected a string")
-        description = ""
-    return name, description
-
-
-# ---- TOML output ----------------------------------------------------------------------------
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        out = v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-        return f'"{out}"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} as TOML")
-
-
-def _toml_key(k: str) -> str:
-    """A bare key, or a quoted one (the keys of [rule] are free)."""
-    return k if _BARE_KEY.fullmatch(k) else _toml_value(k)
-
-
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
-
-
-def _to_toml(data: dict) -> str:
-    lines = []
-    for k, v in data.items():
-        if not isinstance(v, dict):
-            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
-    for k, v in data.items():
-        if isinstance(v, dict):
-            lines.append("")
-            lines.append(f"[{_toml_key(k)}]")
-            for kk, vv in v.items():
-                lines.append(f"{_toml_key(kk)} = {_toml_value(vv)}")
-    return "\n".join(lines) + "\n"
