@@ -3,7 +3,8 @@
 
 from __future__ import annotations
 
-from orchestrator.scenario_tables import FAMILY_KEYS, RUN_ALIASES, RUN_DEFAULTS, THRESHOLDS
+from orchestrator.scenario_graph_table import FAMILY_KEYS
+from orchestrator.scenario_limits import RUN_ALIASES, RUN_DEFAULTS, THRESHOLDS
 from orchestrator.validate import Problems
 
 __all__ = ["ANY_KEYS", "REQUIRED_SECTIONS", "SECTIONS", "header", "tables"]

@@ -7,88 +7,39 @@ where it cannot), and adds every problem it finds to the shared collector ``p``
 (:class:`orchestrator.validate.Problems`), so that all problems of a file are reported at once.
 The tables are read in this order: [model], [observer], [control], [thresholds], [graph], [run],
 [rule], [formation], [initial] (the layout of the file, its sections and keys, name and
-description, is checked first by :mod:`orchestrator.scenario`).
+description, is checked first by :mod:`orchestrator.scenario_layout`). The [graph] table is read
+in :mod:`orchestrator.scenario_graph_table`, [run] and [rule] in
+:mod:`orchestrator.scenario_run_table`, the limits are :mod:`orchestrator.scenario_limits`; all
+are importable from here.
 """
 
 from __future__ import annotations
 
 import functools
-import types
-from typing import Any, Mapping, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from agent import rules as agent_rules
-from agent.errors import RuleError
-from orchestrator import graph_families, graphs
 from orchestrator.formation import Formation, formation_from_table
-from orchestrator.graphs import Graph, GraphError
 from orchestrator.lti import (
     fmt_complex, obsv, place_observer, places_poles, rank, uncontrollable_modes,
     unobservable_modes,
 )
-from orchestrator.validate import (
-    Problems, cols, integer, is_finite, is_number, matrix, poles as valid_poles, real, rows,
-    toml_text,
+# the limits, and the [graph], [run] and [rule] tables: defined there, importable from here
+from orchestrator.scenario_graph_table import FAMILY_KEYS, read_graph
+from orchestrator.scenario_limits import (
+    BOTH, CLOCK_RESOLUTION, MAX_AGENTS, MAX_HORIZON, ONE_AGENT, READINGS_14, RUN_ALIASES,
+    RUN_DEFAULTS, THRESHOLDS, X0_HIGH, X0_LOW, run_rules,
 )
+from orchestrator.scenario_run_table import Run, read_rule_params, read_run
+from orchestrator.validate import Problems, cols, integer, matrix, poles as valid_poles, real, rows
 
 __all__ = [
-    "BOTH", "CLOCK_RESOLUTION", "MAX_AGENTS", "MAX_HORIZON", "READINGS_14", "RUN_ALIASES",
-    "RUN_DEFAULTS", "THRESHOLDS", "X0_HIGH", "X0_LOW", "Model", "Run", "read_control",
-    "read_formation", "read_graph", "read_initial", "read_model", "read_observer",
-    "read_rule_params", "read_run", "read_thresholds", "run_rules",
+    "BOTH", "CLOCK_RESOLUTION", "FAMILY_KEYS", "MAX_AGENTS", "MAX_HORIZON", "ONE_AGENT",
+    "READINGS_14", "RUN_ALIASES", "RUN_DEFAULTS", "THRESHOLDS", "X0_HIGH", "X0_LOW", "Model", "Run",
+    "initial_draw", "read_control", "read_formation", "read_graph", "read_initial", "read_model",
+    "read_observer", "read_rule_params", "read_run", "read_thresholds", "run_rules",
 ]
-
-READINGS_14 = ("stale", "literal")
-RUN_DEFAULTS: dict[str, Any] = {
-    "horizon": 1.5,
-    "rule": "both",
-    "monitor_period": 1e-4,
-    "reading_14": "stale",
-    "record_period": 1e-3,
-}
-#: Former names of [run] keys, still read: former name -> name.
-RUN_ALIASES = {"strategy": "rule"}
-#: ``run.rule = "both"`` runs these rules, one after the other.
-BOTH = ("et", "st")
-MAX_HORIZON = 1e4
-#: The virtual clock counts integer nanoseconds: shorter horizons and periods round to 0.
-CLOCK_RESOLUTION = 1e-9
-#: At most this many agents (each is an OS process; the Laplacian is a dense N x N matrix).
-MAX_AGENTS = 1024
-#: Why N = 1 is refused: nothing to form, and the rules degenerate.
-ONE_AGENT = ("expected at least 2 agents: a formation needs a connected graph of two or more "
-             "(with one agent L = [0]: no lambda_2 > 0, no neighbour, p_i = 0 always, and st's "
-             "next instant, proportional to ||p_i||, would come every nanosecond)")
-#: x_i(0) ~ U(X0_LOW, X0_HIGH) from numpy.random.default_rng(seed), one (N, n) draw.
-X0_LOW, X0_HIGH = -10.0, 10.0
-
-#: The keys of [thresholds].
-THRESHOLDS = ("mu_e", "mu_E", "a", "tau", "sigma", "m1", "m2")
-
-_FAMILY_PARAMS = {
-    "ring": (),
-    "ring_chords": ("chords", "step"),
-    "path": (),
-    "star": (),
-    "complete": (),
-    "random_connected": ("seed", "max_degree", "extra_edges"),
-    # orchestrator.graph_families; the drawn ones default their seed to initial.seed
-    "random_geometric": ("seed", "radius"),
-    "knn": ("seed", "k", "mutual"),
-    "delaunay": ("seed",),
-    "watts_strogatz": ("seed", "k", "p"),
-    "random_regular": ("seed", "d"),
-    "grid": ("rows", "cols"),
-}
-#: Every parameter key of a family (the keys of [graph] besides n, edges, family).
-FAMILY_KEYS = tuple(dict.fromkeys(k for keys in _FAMILY_PARAMS.values() for k in keys))
-_CLOCK = "(the virtual clock counts ns)"
-
-
-def run_rules(rule: str) -> list[str]:
-    """The rules a run of ``rule`` runs: ["et", "st"] for "both", else [rule]."""
-    return list(BOTH) if rule == "both" else [rule]
 
 
 # ---- one function per table ---------------------------------------------------------------
@@ -263,223 +214,6 @@ def read_thresholds(p: Problems, thr: dict, present: bool) -> dict[str, float | 
                       "expected mu_e and mu_E, or all of a, tau, sigma, m1, m2 to derive them "
                       f"from (13), (14); missing {', '.join(missing)}")
     return th
-
-
-def read_graph(p: Problems, g: dict, present: bool, default_seed: int | None = None
-               ) -> Graph | None:
-    """[graph]: explicit edges (1-based, optional weights, optional n) or a family with n; at
-    most MAX_AGENTS nodes; connected (Assumption 1). ``default_seed`` (the scenario's
-    initial.seed) seeds a drawn family of orchestrator.graph_families without graph.seed."""
-    if not present:
-        return None
-    n = None
-    if "n" in g:
-        n = integer(p, "graph.n", g["n"], 1)
-        if n is not None and n > MAX_AGENTS:
-            p.add("graph.n", g["n"], f"expected at most {MAX_AGENTS} agents")
-            return None
-        if n == 1:
-            p.add("graph.n", 1, ONE_AGENT)
-            return None
-    if "edges" in g and "family" in g:
-        p.add("graph", g, "expected either graph.edges or graph.family, not both")
-        return None
-    if "edges" in g:
-        graph = _graph_edges(p, g, n)
-    elif "family" in g:
-        graph = _graph_family(p, g, n, default_seed)
-    else:
-        p.add("graph", g, "expected graph.edges (with optional n) or graph.family with n")
-        return None
-    if graph is None:
-        return None
-    if not graph.is_connected():
-        comps = graph.components()
-        p.add("graph", g,
-              f"is not connected (Assumption 1): {len(comps)} components "
-              f"{'; '.join(str(c) for c in comps[:5])}")
-        return None
-    return graph
-
-
-def _graph_edges(p: Problems, g: dict, n: int | None) -> Graph | None:
-    for key in FAMILY_KEYS:
-        if key in g:
-            p.add(f"graph.{key}", g[key], "only with graph.family")
-    edges = g["edges"]
-    if not isinstance(edges, list):
-        p.add("graph.edges", edges, "expected a list of [i, j] or [i, j, w]")
-        return None
-    # every bad edge, each with all that is wrong with it (graphs.edge_problems); nodes up to
-    # graph.n, or up to MAX_AGENTS when n is left to the edges
-    bad = graphs.edge_problems(n if n is not None else MAX_AGENTS,
-                               [e if isinstance(e, list) else None for e in edges])
-    for k, what in bad:
-        p.add(f"graph.edges[{k}]", edges[k], what)
-    if bad:
-        return None
-    if n is None:
-        n = max((max(e[0], e[1]) for e in edges), default=None)
-        if n is None:
-            p.add("graph", g, "expected graph.n or at least one edge")
-            return None
-    try:
-        return graphs.from_edges(n, [tuple(e) for e in edges])
-    except GraphError as exc:
-        p.add("graph.edges", edges, str(exc))
-        return None
-
-
-def _graph_family(p: Problems, g: dict, n: int | None, default_seed: int | None = None
-                  ) -> Graph | None:
-    fam = g["family"]
-    if not isinstance(fam, str) or fam not in _FAMILY_PARAMS:
-        p.add("graph.family", fam, f"expected one of {', '.join(graphs.FAMILIES)}")
-        return None
-    if n is None and fam == "grid" and "n" not in g:
-        rows, cols = g.get("rows"), g.get("cols")
-        if all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in (rows, cols)):
-            n = rows * cols  # type: ignore[operator]
-            if n > MAX_AGENTS:
-                p.add("graph", g, f"has rows x cols = {n} agents; expected at most {MAX_AGENTS}")
-                return None
-        else:
-            for key in ("rows", "cols"):
-                if key not in g:
-                    p.add(f"graph.{key}", None, "missing; expected an integer >= 1 for family \"grid\"")
-                else:
-                    integer(p, f"graph.{key}", g[key], 1)
-            return None
-    if n is None:
-        if "n" not in g:
-            p.add("graph.n", None, f"missing; expected the number of agents for family {toml_text(fam)}")
-        return None
-    params = {}
-    for key in FAMILY_KEYS:
-        if key in g:
-            if key not in _FAMILY_PARAMS[fam]:
-                p.add(f"graph.{key}", g[key], f"not a parameter of family {toml_text(fam)}")
-            else:
-                params[key] = g[key]
-    if fam == "grid" and not {"rows", "cols"} <= set(params):
-        p.add("graph", g, "expected graph.rows and graph.cols for family \"grid\"")
-        return None
-    if fam in graph_families.DRAWN and "seed" not in params:
-        if default_seed is None:
-            p.add("graph.seed", None, f"missing; expected a seed (an integer >= 0) for family "
-                                      f"{toml_text(fam)}, here or as initial.seed")
-            return None
-        params["seed"] = default_seed
-    if fam == "random_connected" and "seed" not in g:
-        p.add("graph.seed", None, "missing; expected a seed for family \"random_connected\"")
-        return None
-    if fam == "ring_chords" and not params:
-        p.add("graph", g, "expected graph.chords or graph.step for family \"ring_chords\"")
-        return None
-    try:
-        return graphs.family(fam, n, **params)
-    except GraphError as exc:
-        # name the parameter the message is about (graphs' messages start with "step = ...")
-        msg = str(exc)
-        where = next((f"graph.{key}" for key in params if msg.startswith(f"{key} =")), None)
-        if where is None and "chords" in params:
-            where = "graph.chords"  # the chords are the only other input of the family
-        p.add(where or "graph", params[where[6:]] if where else g, msg)
-        return None
-
-
-class Run(NamedTuple):
-    """[run] as read: None where refused."""
-
-    horizon: float | None
-    rule: str | None
-    monitor_period: float | None
-    reading_14: str
-    record_period: float | None
-
-
-def read_run(p: Problems, t: dict) -> Run:
-    """[run]: horizon, rule (or its former name strategy), periods at least one clock tick."""
-    run = {**RUN_DEFAULTS, **t}
-    horizon = real(p, "run.horizon", run["horizon"], positive=True)
-    if horizon is not None and horizon > MAX_HORIZON:
-        p.add("run.horizon", run["horizon"], f"expected a horizon <= {MAX_HORIZON:g} s")
-        horizon = None
-    rule = _rule_name(p, t)
-    if horizon is not None and horizon < CLOCK_RESOLUTION:
-        p.add("run.horizon", run["horizon"],
-              f"expected a horizon >= {CLOCK_RESOLUTION:g} s {_CLOCK}")
-        horizon = None
-    monitor = real(p, "run.monitor_period", run["monitor_period"], positive=True)
-    if monitor is not None and monitor < CLOCK_RESOLUTION:
-        p.add("run.monitor_period", run["monitor_period"],
-              f"expected a period >= {CLOCK_RESOLUTION:g} s {_CLOCK}")
-        monitor = None
-    if monitor is not None and horizon is not None and monitor >= horizon:
-        p.add("run.monitor_period", run["monitor_period"],
-              f"expected a period < the horizon ({horizon:g} s)")
-    reading = run["reading_14"]
-    if reading not in READINGS_14:
-        p.add("run.reading_14", reading, f"expected one of {', '.join(map(toml_text, READINGS_14))}")
-    record = real(p, "run.record_period", run["record_period"], positive=True)
-    if record is not None and record < CLOCK_RESOLUTION:
-        p.add("run.record_period", run["record_period"],
-              f"expected a period >= {CLOCK_RESOLUTION:g} s {_CLOCK}")
-        record = None
-    return Run(horizon, rule, monitor, reading, record)
-
-
-def _rule_name(p: Problems, t: dict) -> str | None:
-    """run.rule (or run.strategy, not both): "both" or a rule :func:`agent.rules.get_rule`
-    knows. A name it does not know yet may be a plugin's: the plugins of FORMATION_COSIM_RULES
-    are loaded (:func:`agent.rules.load_plugins`) and the name looked up once more."""
-    if "rule" in t and "strategy" in t:
-        p.add("run.rule", {"rule": t["rule"], "strategy": t["strategy"]},
-              "given together with run.strategy (the former name of run.rule); "
-              "expected only one of them")
-        return None
-    key = "strategy" if "strategy" in t else "rule"
-    name = t.get(key, RUN_DEFAULTS["rule"])
-    if isinstance(name, str):
-        if name == "both" or _registered(name):
-            return name
-        try:
-            if agent_rules.load_plugins() and _registered(name):
-                return name
-        except RuleError as exc:  # a plugin that cannot be imported
-            p.add(f"run.{key}", name, str(exc))
-            return None
-    p.add(f"run.{key}", name, "expected \"both\" or a registered triggering rule "
-          f"({', '.join(map(toml_text, agent_rules.rule_names()))})")
-    return None
-
-
-def _registered(name: str) -> bool:
-    try:
-        agent_rules.get_rule(name)
-    except RuleError:
-        return False
-    return True
-
-
-def read_rule_params(p: Problems, t: dict,
-                     rule: str | None) -> Mapping[str, bool | int | float | str]:
-    """[rule]: flat scalar parameters (booleans, finite numbers, strings), checked by the rules
-    of the run (:func:`agent.rules.param_problems`: names and values) when ``rule`` is valid.
-    Returned read-only."""
-    params: dict[str, bool | int | float | str] = {}
-    for key, value in t.items():
-        if not isinstance(value, (bool, int, float, str)):
-            p.add(f"rule.{key}", value,
-                  "expected a boolean, a number or a string (rule parameters are flat keys "
-                  f"of [rule]); got {type(value).__name__}")
-        elif is_number(value) and not is_finite(value):  # as every number of the file
-            p.add(f"rule.{key}", value, "expected a finite number (not NaN or inf, |x| < 1.8e308)")
-        else:
-            params[key] = value
-    if rule is not None:
-        p.extend(agent_rules.param_problems(run_rules(rule), dict(params)))
-    return types.MappingProxyType(params)
 
 
 def read_formation(p: Problems, t: dict, present: bool, model: Model, N: int | None,
