@@ -1,5 +1,6 @@
 """The MCAP container of a log: opened, its summary and data section checked, walked record by
-record, its messages read in log-time order with every chunk checked.
+record, its messages read in log-time order with every chunk checked (the sections' bytes are
+read and checked by `orchestrator.log.sections`).
 
 - A *finished* log (the recorder called ``finish``) ends with a footer and the closing magic: its
   summary section is checked against the footer's CRC (its records parsed by the `mcap`
@@ -20,27 +21,19 @@ instead, and says where it stopped (`Container.salvage_report`).
 from __future__ import annotations
 
 import heapq
-import io
-import struct
 import zlib
 from pathlib import Path
 from typing import Any, BinaryIO, Iterator
 
 from mcap.opcode import Opcode
-from mcap.records import (AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer, Header,
-                          MetadataIndex, Schema, Statistics)
-from mcap.stream_reader import StreamReader
+from mcap.records import ChunkIndex, Header
 from mcap.summary import Summary
 
 from ..errors import LogError
 from .checks import one_line
-from .framing import (DATA_END_BYTES, DECODE_ERRORS, FOOTER_BYTES, HEAD, LIBRARY, MAGIC, OP_NAMES,
-                      PROFILE, Damaged, check_message_index, decode_chunk, metadata_record, stream,
-                      why)
-
-#: Records of the data section (outside chunks) a log may hold.
-_DATA_OPS = {Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK,
-             Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT, Opcode.METADATA, Opcode.DATA_END}
+from .framing import (DECODE_ERRORS, HEAD, LIBRARY, MAGIC, PROFILE, Damaged,
+                      decode_chunk, metadata_record, stream, why)
+from .sections import read_summary, walk_records, walk_unfinished
 
 
 class Container:
@@ -148,68 +141,11 @@ class Container:
 
     # ------------------------------------------------------------------ summary
     def _read_summary(self, f: BinaryIO) -> None:
-        """The summary section, checked against the footer's CRC; none when the file has none
-        (it does not end with the closing magic: the writer never finished)."""
-        p = self.path
-        if self.size < 8 + 9 + DATA_END_BYTES + FOOTER_BYTES + 8:
-            return
-        f.seek(self.size - 8)
-        if f.read(8) != MAGIC:  # no closing magic: the writer never finished
-            return
-        foot = self.size - 8 - FOOTER_BYTES
-        f.seek(foot)
-        raw = f.read(FOOTER_BYTES)
-        op, length = HEAD.unpack_from(raw)
-        if op != Opcode.FOOTER or length != FOOTER_BYTES - 9:
-            raise LogError(f"{p}: damaged MCAP file: no footer record at byte {foot}, before the "
-                           "closing magic bytes")
-        footer = Footer.read(stream(raw[9:]))
-        start, offsets = footer.summary_start, footer.summary_offset_start
-        if start == 0:
-            return  # finished without a summary section: read as a stream
-        if not 8 + 9 + DATA_END_BYTES <= start <= foot or (offsets and not start <= offsets <= foot):
-            raise LogError(f"{p}: damaged MCAP file: the footer at byte {foot} points outside the "
-                           f"file (summary at byte {start}, summary offsets at byte {offsets})")
-        f.seek(start)
-        data = f.read(foot - start)
-        if footer.summary_crc and zlib.crc32(raw[:FOOTER_BYTES - 4], zlib.crc32(data)) != footer.summary_crc:
-            raise LogError(f"{p}: damaged MCAP file: the summary section (bytes {start}-{foot + 25}) "
-                           "fails its CRC")
-        summary = Summary()
-        try:
-            reader = StreamReader(io.BytesIO(data + raw + MAGIC), skip_magic=True,
-                                  record_size_limit=len(data) + FOOTER_BYTES)
-            for r in reader.records:
-                if isinstance(r, Schema):
-                    summary.schemas[r.id] = r
-                elif isinstance(r, Channel):
-                    summary.channels[r.id] = r
-                elif isinstance(r, Statistics):
-                    summary.statistics = r
-                elif isinstance(r, ChunkIndex):
-                    summary.chunk_indexes.append(r)
-                elif isinstance(r, MetadataIndex):
-                    summary.metadata_indexes.append(r)
-                elif isinstance(r, AttachmentIndex):
-                    summary.attachment_indexes.append(r)
-        except DECODE_ERRORS as exc:
-            raise LogError(f"{p}: damaged MCAP summary section: {why(exc)}") from None
-        de = start - DATA_END_BYTES
-        f.seek(de)
-        dop, dlen = HEAD.unpack(f.read(9))
-        if dop != Opcode.DATA_END or dlen != 4:
-            raise LogError(f"{p}: damaged MCAP file: no DataEnd record at byte {de}, before the "
-                           f"summary section at byte {start}")
-        dcrc = DataEnd.read(stream(f.read(4))).data_section_crc
-        for ci in summary.chunk_indexes:
-            if not 17 <= ci.chunk_start_offset < ci.chunk_start_offset + ci.chunk_length <= de:
-                raise LogError(f"{p}: damaged MCAP summary section: a chunk index points outside "
-                               f"the data section (byte {ci.chunk_start_offset})")
-        for mi in summary.metadata_indexes:
-            if not 17 <= mi.offset < mi.offset + mi.length <= de:
-                raise LogError(f"{p}: damaged MCAP summary section: a metadata index points outside "
-                               f"the data section (byte {mi.offset})")
-        self.summary, self._data_end, self._data_crc = summary, de, dcrc
+        """The summary section, checked against the footer's CRC (`sections.read_summary`);
+        none when the file has none (the writer never finished)."""
+        found = read_summary(f, self.path, self.size)
+        if found is not None:
+            self.summary, self._data_end, self._data_crc = found
 
     def _data_section_intact(self, f: BinaryIO) -> bool:
         """Whether the data section (from the magic to the DataEnd record) passes the CRC of its
@@ -281,89 +217,14 @@ class Container:
     # ------------------------------------------------------------------ the data section
     def walk(self, f: BinaryIO, *, decode: bool, end: int | None = None,
              chunk_indexes: dict[int, ChunkIndex] | None = None) -> Iterator[tuple[int, int, Any]]:
-        """The records of the data section read one by one from the start: (offset, opcode, what).
-
-        ``what``: (profile, library) for the header, (name, value, checksummed) for metadata, a
-        `DecodedChunk` for a chunk when ``decode`` (else None), the record for a schema or
-        channel, the CRC for DataEnd (the walk stops there). Raises `Damaged` where the bytes
-        stop making sense, or where a record runs past ``end`` (default: the end of the file)."""
-        end = self.size if end is None else end
-        f.seek(8)
-        off = 8
-        index: dict[int, list[tuple[int, int]]] = {}  # the message index the last chunk implies
-        index_of = 0
-        while off < end:
-            head = f.read(9)
-            if len(head) < 9:
-                raise Damaged(off, f"the record at byte {off} is cut off by the end of the file "
-                                   f"({self.size} bytes)", truncated=True)
-            op, length = HEAD.unpack(head)
-            name = OP_NAMES.get(op, f"opcode 0x{op:02x}")
-            if op not in _DATA_OPS or (op == Opcode.HEADER) != (off == 8):
-                raise Damaged(off, f"no valid record at byte {off} (a {name} record there)")
-            if length > end - off - 9:
-                if end == self.size:
-                    raise Damaged(off, f"the {name} record at byte {off} runs past the end of the "
-                                       f"file ({self.size} bytes)", truncated=True)
-                raise Damaged(off, f"the {name} record at byte {off} ({length} bytes) runs past "
-                                   f"the end of the data section (byte {end})")
-            if op == Opcode.CHUNK and not decode:
-                f.seek(length, io.SEEK_CUR)
-                off += 9 + length
-                continue
-            body = f.read(length)
-            if len(body) < length:
-                raise Damaged(off, f"the {name} record at byte {off} runs past the end of the "
-                                   f"file ({self.size} bytes)", truncated=True)
-            if op != Opcode.MESSAGE_INDEX:
-                index = {}
-            if op == Opcode.HEADER:
-                try:
-                    h = Header.read(stream(body))
-                except DECODE_ERRORS as exc:
-                    raise Damaged(off, f"the header record is damaged: {why(exc)}") from None
-                yield off, op, (h.profile, h.library)
-            elif op == Opcode.METADATA:
-                yield off, op, metadata_record(off, body)
-            elif op == Opcode.CHUNK:
-                ci = None
-                if chunk_indexes is not None:
-                    ci = chunk_indexes.get(off)
-                    if ci is None:
-                        raise Damaged(off, f"the chunk at byte {off} is not in the summary's chunk index")
-                chunk = decode_chunk(off, body, ci)
-                index, index_of = chunk.index, off
-                yield off, op, chunk
-            elif op == Opcode.MESSAGE_INDEX and decode:
-                check_message_index(off, body, index, index_of)
-            elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
-                try:
-                    rec = Schema.read(stream(body)) if op == Opcode.SCHEMA else Channel.read(stream(body))
-                except DECODE_ERRORS as exc:
-                    raise Damaged(off, f"the {name} record at byte {off} is damaged: {why(exc)}") from None
-                yield off, op, rec
-            elif op == Opcode.MESSAGE:
-                raise Damaged(off, f"a message record outside any chunk at byte {off}")
-            elif op == Opcode.DATA_END:
-                if length < 4:
-                    raise Damaged(off, f"the DataEnd record at byte {off} is damaged")
-                yield off, op, struct.unpack_from("<I", body)[0]
-                return
-            off += 9 + length
+        """The records of the data section read one by one from the start: (offset, opcode,
+        what) (`sections.walk_records`). Raises `Damaged` where the bytes stop making sense, or
+        where a record runs past ``end`` (default: the end of the file)."""
+        return walk_records(f, self.size, decode=decode, end=end, chunk_indexes=chunk_indexes)
 
     def unfinished(self, f: BinaryIO, *, decode: bool) -> Iterator[tuple[int, int, Any]]:
         """`walk` of a log without a summary; a DataEnd record there means its end is damaged."""
-        for off, op, rec in self.walk(f, decode=decode):
-            if op == Opcode.DATA_END:
-                foot = self.size - 8 - FOOTER_BYTES
-                f.seek(max(foot, 0))
-                if foot > off and f.read(1) == bytes([Opcode.FOOTER]):
-                    raise Damaged(self.size - 8, f"the closing magic bytes (at byte "
-                                                 f"{self.size - 8}) are damaged")
-                raise Damaged(off, f"the file ends ({self.size} bytes) after its data section "
-                                   f"(which ends at byte {off}) without a complete summary and "
-                                   "footer", truncated=True)
-            yield off, op, rec
+        return walk_unfinished(f, self.size, decode=decode)
 
     # ------------------------------------------------------------------ metadata, channels
     def metadata(self) -> dict[str, Any]:
