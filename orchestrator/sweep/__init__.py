@@ -9,13 +9,15 @@ row (`SweepRow`). The package, in the order a sweep uses it:
 - `plan`: the cells of a study, each scenario validated and designed before any run starts;
 - `executor`: the interface of what runs the cells (`Executor`, `Outcome`: one per cell as
   its run ends);
-- `execute`: `LocalPool`, running the cells here, one by one or in a pool of forked workers;
+- `execute`: `LocalPool`, running the cells here, one by one or in a pool of forked workers
+  (`fork_runs`, the pool's loop, which the boundary search's probes use too);
 - `campaign`: a sweep kept in a directory, each finished cell recorded as it ends and not run
   again (``sweep --campaign DIR``), read back by `load_sweep`;
 - `results`: one row per cell (`SweepRow`, `violations_13`), the `Sweep` and its JSON;
 - `study`: `run_sweep`, from the options to the rows;
 - `boundary`: instead of a grid, where each run stops settling along one network parameter
-  (`find_boundary`, `find_boundaries`; ``sweep --find-boundary``).
+  (`find_boundary`, `find_boundaries`; ``sweep --find-boundary``); what a search finds is
+  `boundary_result`, the scenarios of its probes `boundary_scenarios`, its table `boundary_report`.
 
 The table is `orchestrator.report.sweep_table` (here `format_table`) and the figures are in
 `orchestrator.plot.sweeps` (here `figure`, `figure_vs_params`, `figure_scatter`; matplotlib and
