@@ -314,3 +314,14 @@ def test_progress_lines_of_a_study() -> None:
     from orchestrator.progress import duration_text
 
     assert [duration_text(s) for s in (0.4, 59, 200, 3900)] == ["0 s", "59 s", "3 min 20 s", "1 h 05 min"]
+
+
+def test_rows_read_back_list_their_conditions_as_the_run_did(tmp_path) -> None:
+    """st-local's conditions (55, then its local 14L: not in sorted order) come back from the
+    campaign's table in the run's order, so a re-run prints the table text of the first run."""
+    camp = tmp_path / "camp"
+    first = sweep.run_sweep("paper", ["st-local"], [0], horizon=H, campaign=camp, progress=False)
+    again = sweep.run_sweep("paper", ["st-local"], [0], horizon=H, campaign=camp, progress=False)
+    assert again.skipped == 1
+    assert list(first.rows[0].by_condition) == ["55", "14L"]
+    assert [list(r.by_condition) for r in again.rows] == [list(r.by_condition) for r in first.rows]

@@ -180,7 +180,8 @@ class Campaign:
                  "log_bytes": log.stat().st_size if row is not None and log.exists() else None,
                  "error": error, "versions": self.versions, "row": body,
                  "recorded_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-        append_line(self.root / TABLE, json.dumps(entry, sort_keys=True, allow_nan=True))
+        # in the row's own key order: a row read back prints as the run's (conditions in order)
+        append_line(self.root / TABLE, json.dumps(entry, allow_nan=True))
         self.entries[key] = entry
         return entry
 
