@@ -85,6 +85,24 @@ def bind_all(exprs: tuple[Expr, ...], i: int, N: int) -> Callable[[float], list[
     checked = tuple(e.bind(i, N) for e in exprs)
     isfinite = math.isfinite
 
+    def slow(t: float) -> list[float]:
+        return [f(t) for f in checked]   # raises where `evaluate` raises
+
+    if len(fns) == 3:   # the usual state of three components, without a comprehension's frame
+        f0, f1, f2 = fns
+
+        def at3(t: float) -> list[float]:
+            t = float(t)
+            try:
+                values = [f0(t), f1(t), f2(t)]
+                if isfinite(values[0] + values[1] + values[2]):   # as sum(values): 0.0 + ...
+                    return values
+            except (OverflowError, ValueError, ZeroDivisionError):
+                pass
+            return slow(t)
+
+        return at3
+
     def at(t: float) -> list[float]:
         t = float(t)
         try:
@@ -93,7 +111,7 @@ def bind_all(exprs: tuple[Expr, ...], i: int, N: int) -> Callable[[float], list[
                 return values
         except (OverflowError, ValueError, ZeroDivisionError):
             pass
-        return [f(t) for f in checked]   # raises where `evaluate` raises
+        return slow(t)
 
     return at
 
