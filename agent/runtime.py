@@ -39,6 +39,7 @@ Steps = Generator[Collect, dict, wire.Report]
 #: The messages an agent takes as commands.
 COMMANDS = (wire.Init, wire.Grant, wire.Schedule, wire.Window, wire.Finish, wire.Stop, wire.Fetch,
             wire.Apply, wire.NetWindow, wire.PushStep, wire.ControlStep, wire.PlanStep)
+_COMMAND_TYPES = frozenset(COMMANDS)
 
 
 class Runtime:
@@ -71,10 +72,12 @@ class Runtime:
         except Exception as exc:  # a value msgpack cannot encode: a bug, reported as one
             return self._error(f"agent {self.agent_id}: internal error: {type(exc).__name__}: {exc}").encode()
 
-    def steps(self, payload: bytes) -> Steps:
-        """The command ``payload`` as a generator of the publications it waits for."""
+    def steps(self, payload: bytes | wire.Message) -> Steps:
+        """The command ``payload`` as a generator of the publications it waits for: its
+        encoding, or (in-process, where the orchestrator made it) the command itself, which
+        needs no decoding."""
         try:
-            cmd = wire.decode(payload, COMMANDS, run=self.run)
+            cmd = payload if type(payload) in _COMMAND_TYPES else wire.decode(payload, COMMANDS, run=self.run)
             return (yield from self._dispatch(cmd))
         except NeighbourError as exc:
             return self._error(str(exc), exc.neighbour)
@@ -95,6 +98,10 @@ class Runtime:
         return self.core
 
     def _dispatch(self, cmd: wire.Message) -> Steps:
+        if type(cmd) is wire.Grant:   # the scheduled rules' commands first: most of a run's
+            core = self._need_core()
+            core.grant(cmd.t_ns, cmd.cotriggered, self.net)
+            return core.take_report()
         if isinstance(cmd, wire.Init):
             cfg = AgentConfig.from_wire(cmd.config)
             if cfg.agent_id != self.agent_id or cfg.run != self.run:
@@ -107,9 +114,7 @@ class Runtime:
                 run=self.run, agent=self.agent_id, error=None, culprit=-1, next_ns=-1,
                 events=[], messages=[], telemetry=[])
         core = self._need_core()
-        if isinstance(cmd, wire.Grant):
-            core.grant(cmd.t_ns, cmd.cotriggered, self.net)
-        elif isinstance(cmd, wire.Schedule):
+        if isinstance(cmd, wire.Schedule):
             core.schedule(cmd.t_ns, cmd.cotriggered, self.net)
         elif isinstance(cmd, wire.Window):
             if core.mode != "monitored":

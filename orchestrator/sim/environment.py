@@ -101,6 +101,9 @@ class Environment:
         self._outbox: dict[int, bytes] = {}
         self._outbox_what: list[str] = []
         self._within: Footprint | None = None   # the footprint of the work being done
+        # a swarm in this process takes the commands as objects (nothing to decode); others
+        # their encodings
+        self._objects = bool(getattr(swarm, "takes_messages", False))
 
     # ---------------------------------------------------------------- what handlers call
     def schedule(self, t_ns: int, event: Event) -> None:
@@ -141,15 +144,18 @@ class Environment:
                            f"a later instant", agent=agent)
         return next_ns
 
-    def command(self, commands: dict[int, bytes], what: str,
+    def command(self, commands: dict[int, bytes | wire.Message], what: str,
                 then: Callable[[dict[int, wire.Report]], None], footprint: Footprint) -> None:
         """Send ``commands`` to their agents; ``then(reports)`` (in agent order) once all have
         answered. ``footprint``: what the commands and the events their reports lead to touch
         (its writes hold every commanded agent); while they are in flight, no conflicting
-        event is handed over."""
+        event is handed over. A command is its encoding or the message itself (encoded here
+        for a swarm that takes bytes only)."""
         if not commands:
             then({})
             return
+        if not self._objects:
+            commands = {i: c if type(c) is bytes else c.encode() for i, c in commands.items()}
         if self.release.waits:
             then(self.swarm.command(commands, what))
             return

@@ -86,6 +86,8 @@ class InProcessSwarm(Swarm):
     """
 
     transport = "inprocess"
+    #: Commands may be handed over as message objects (made in this process: not decoded).
+    takes_messages = True
 
     def __init__(self, run_id: str | None = None) -> None:
         self.run_id = run_id or new_run_id()
@@ -102,7 +104,7 @@ class InProcessSwarm(Swarm):
                                                   _InProcessNet(self, cfg.agent_id))
         self.command({c.agent_id: wire.Init(self.run_id, c.to_wire()).encode() for c in configs}, "Init")
 
-    def submit(self, commands: dict[int, bytes], what: str) -> None:
+    def submit(self, commands: dict[int, bytes | wire.Message], what: str) -> None:
         busy = sorted(set(commands) & self._done.keys())
         if busy:
             raise RunError(f"{what}: agents {busy} have a report not yet collected; expected "
@@ -117,7 +119,7 @@ class InProcessSwarm(Swarm):
                            f"is outstanding; expected a submit before it")
         return {i: done.pop(i) for i in ids}
 
-    def _run(self, commands: dict[int, bytes], what: str) -> dict[int, wire.Report]:
+    def _run(self, commands: dict[int, bytes | wire.Message], what: str) -> dict[int, wire.Report]:
         """Run ``commands`` to their ends in lock-step; their checked reports in agent order."""
         running = {i: self.runtimes[i].steps(commands[i]) for i in sorted(commands)}
         sends: dict[int, Any] = dict.fromkeys(running)

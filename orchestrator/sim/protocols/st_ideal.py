@@ -39,7 +39,7 @@ class SelfTriggeredIdeal:
                 env.record_report(i, rep)
                 env.schedule(env.later_instant(i, t, rep.next_ns), Sample(i))
 
-            env.command({i: wire.Grant(env.run_id, t, []).encode()}, f"Grant of agent {i} at t = {t} ns",
+            env.command({i: wire.Grant(env.run_id, t, [])}, f"Grant of agent {i} at t = {t} ns",
                         alone, self.fp[i])
             return
         due = sorted(ev.agent for ev in events)
@@ -56,7 +56,7 @@ class SelfTriggeredIdeal:
                     else:
                         env.schedule(env.later_instant(i, t, rep.next_ns), Sample(i))
 
-            env.command({i: wire.Grant(env.run_id, t, cot[i]).encode() for i in due},
+            env.command({i: wire.Grant(env.run_id, t, cot[i]) for i in due},
                         _what("Grant", t, due), granted, fp)
         else:  # PLANNING: the same-instant neighbours, after every one of them sampled
 
@@ -65,7 +65,7 @@ class SelfTriggeredIdeal:
                     env.record_report(i, rep)
                     env.schedule(env.later_instant(i, t, rep.next_ns), Sample(i))
 
-            env.command({i: wire.Schedule(env.run_id, t, cot[i]).encode() for i in due},
+            env.command({i: wire.Schedule(env.run_id, t, cot[i]) for i in due},
                         _what("Schedule", t, due), scheduled, fp)
 
 
