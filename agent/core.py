@@ -31,11 +31,14 @@ from .state import AgentState, Sampled
 
 class Answer(NamedTuple):
     """A neighbour's answer to one state query: its reply (decoded and validated when it came
-    over the network) and the sizes of the query and reply payloads."""
+    over the network) and the sizes of the query and reply payloads; ``arrays``: in one process,
+    the reply's (x_hat, eps, p) as the arrays they were made of (x_hat and eps None in the
+    schedule phase; None: the core converts the lists)."""
 
     reply: wire.StateReply
     query_nbytes: int
     reply_nbytes: int
+    arrays: tuple | None = None
 
 
 class Net(Protocol):
@@ -89,7 +92,7 @@ class AgentCore(AgentState):
         self.rule = rule
         self.pending_condition = COND_INIT
         self._pending_event: Sampled | None = None   # sampled, next instant not yet known
-        self._phase1: dict[int, wire.StateReply] = {}
+        self._phase1: dict[int, tuple] = {}   # j -> (x_hat_j, eps_j, p_j) sampled at the event
         self._check: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._replies: dict[int, dict[int, wire.StateReply]] = {}   # under a network: j -> answered at -> reply
         if self.mode == "predictive":   # what this agent holds of its neighbours, and they of it
@@ -115,18 +118,25 @@ class AgentCore(AgentState):
         return r
 
     def _query(self, t_ns: int, targets: tuple[int, ...], phase: int, net: Net,
-               meanwhile: Callable[[], None] | None = None) -> dict[int, wire.StateReply]:
-        """Query ``targets`` at ``t_ns`` in ``phase``; their checked replies, the messages recorded."""
+               meanwhile: Callable[[], None] | None = None) -> dict[int, tuple]:
+        """Query ``targets`` at ``t_ns`` in ``phase``; their checked replies as arrays, (x_hat,
+        eps, p) (x_hat and eps None in the schedule phase), the messages recorded."""
         run, me = self.run, self.id
         answers = net.query({j: wire.StateQuery(run, t_ns, me, j, phase) for j in targets}, meanwhile)
         out = {}
         messages = self.messages
         sample = phase == wire.PHASE_SAMPLE
+        check = self._check_reply
         for j in targets:
             a = answers.get(j)
             if a is None:
                 raise NeighbourError(f"agent {me}: no reply from neighbour {j} at t = {t_ns} ns", j)
-            out[j] = self._check_reply(j, t_ns, a.reply, sample)
+            r = check(j, t_ns, a.reply, sample)
+            arrays = a.arrays
+            if arrays is None:
+                arrays = ((np.array(r.x_hat), np.array(r.eps), np.array(r.p)) if sample
+                          else (None, None, np.array(r.p)))
+            out[j] = arrays
             messages.append(message_wire(t_ns, me, j, KIND_QUERY, a.query_nbytes))
             messages.append(message_wire(t_ns, j, me, KIND_REPLY, a.reply_nbytes))
         return out
@@ -146,9 +156,9 @@ class AgentCore(AgentState):
 
         replies = self._query(t_ns, self.neighbour_ids, wire.PHASE_SAMPLE, net, meanwhile)
         xt, E, _, z_i = own[0]
-        w = self.weights
+        w, h = self.weights, self._h
         p = trg.combined_measurement(
-            z_i, [(w[j], self._z_of(j, t_ns, replies[j].x_hat)) for j in self.neighbour_ids])
+            z_i, [(w[j], replies[j][0] - h(j, t_ns)) for j in self.neighbour_ids])  # z_j (_z_of)
         eps = self._C.dot(E)
         self._pending_event = self._resample(t_ns, xt, E, p, eps, self.pending_condition)
         self._phase1 = replies
@@ -163,21 +173,18 @@ class AgentCore(AgentState):
         if bad:
             raise AgentError(f"agent {self.id}: schedule names non-neighbours {bad}")
         fresh = self._query(t_ns, tuple(sorted(cotriggered)), wire.PHASE_SCHEDULE, net)
-        for j, r in fresh.items():
-            old = self._phase1[j]
-            self._phase1[j] = wire.StateReply(old.run, old.t_ns, old.sender, old.x_hat, old.eps, r.p)
+        for j, (_, _, p_j) in fresh.items():
+            x_hat, eps, _ = self._phase1[j]
+            self._phase1[j] = (x_hat, eps, p_j)
         self._schedule(t_ns)
 
     def _schedule(self, t_ns: int) -> None:
         seg = self.seg
         phase1, w = self._phase1, self.weights
-        nbrs = []
-        for j in self.neighbour_ids:
-            r = phase1[j]
-            nbrs.append((j, w[j], np.array(r.p), np.array(r.eps)))
+        nbrs = tuple((j, w[j], phase1[j][2], phase1[j][1]) for j in self.neighbour_ids)
         ev = self._pending_event
         assert ev is not None
-        ctx = EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, tuple(nbrs),
+        ctx = EventContext(self.cfg, t_ns, seg.p_held, seg.eps_k, seg.E0, nbrs,
                            p_norm=ev.p_norm, eps_norm=ev.eps_norm)
         d = self.rule.decide(ctx)
         step = trg.seconds_to_step_ns(d.dt, self.cfg.horizon_ns + 1)

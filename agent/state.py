@@ -82,6 +82,7 @@ class AgentState:
     def _segment(self, t0_ns: int, xt0: np.ndarray, E0: np.ndarray, p_held: np.ndarray,
                  p_before: np.ndarray, u_c: np.ndarray, eps_k: np.ndarray) -> Segment:
         """The segment starting at ``t0_ns`` from these values, with its stacked state s0."""
+        p_held.flags.writeable = False   # neighbours in this process read it as it is (answer_arrays)
         return Segment(t0_ns, xt0, E0, p_held, p_before, u_c, eps_k, self.prop.stack(xt0, E0, u_c))
 
     def h(self, i: int, t_ns: int) -> np.ndarray:
@@ -119,6 +120,14 @@ class AgentState:
     def answer(self, q: wire.StateQuery, at_ns: int | None = None) -> wire.StateReply:
         """Answer a neighbour's `StateQuery` (under a network: as it arrives at ``at_ns``).
         Reads the current segment once (thread-safe)."""
+        return self.answer_arrays(q, at_ns)[0]
+
+    def answer_arrays(self, q: wire.StateQuery, at_ns: int | None = None
+                      ) -> tuple[wire.StateReply, np.ndarray | None, np.ndarray | None, np.ndarray]:
+        """`answer`, with the arrays its lists were made of: (reply, x_hat, eps, p), x_hat and
+        eps None in the schedule phase. In one process the querier takes the arrays (equal to
+        ``np.array`` of the lists, to the bit) instead of converting the lists back; they are
+        read-only to it (p is this agent's own, shared)."""
         t_ns = q.t_ns
         if at_ns is not None:
             if at_ns < t_ns:
@@ -130,14 +139,16 @@ class AgentState:
             raise WireError(f"agent {self.id} got a query from agent {q.sender}, not a neighbour")
         seg = self.seg
         if q.phase == wire.PHASE_SCHEDULE:
-            return wire.StateReply(self.run, t_ns, self.id, [], [], seg.p_held.tolist())
+            p = seg.p_held
+            return wire.StateReply(self.run, t_ns, self.id, [], [], p.tolist()), None, None, p
         if q.phase != wire.PHASE_SAMPLE:
             raise WireError(f"unknown query phase {q.phase}")
         xt, E = self.state_at(t_ns, seg)
         x_hat = (xt + self._h(self.id, t_ns)) - E
+        eps = self._C.dot(E)
         p = seg.p_before if seg.t0_ns == t_ns and self.started else seg.p_held
-        return wire.StateReply(self.run, t_ns, self.id, x_hat.tolist(), self._C.dot(E).tolist(),
-                               p.tolist())
+        return (wire.StateReply(self.run, t_ns, self.id, x_hat.tolist(), eps.tolist(), p.tolist()),
+                x_hat, eps, p)
 
     # ----------------------------------------------------------------- telemetry
     def _telemetry_until(self, t_ns: int, inclusive: bool = False) -> None:

@@ -37,12 +37,14 @@ class _InProcessNet:
             meanwhile()
         out = {}
         runtimes = self.swarm.runtimes
+        size = wire.encoded_size
         for j, q in queries.items():
             core = runtimes[j].core
             if core is None:
                 raise NeighbourError(f"agent {j} is not initialised", j)
-            r = core.answer(q, at_ns)
-            out[j] = Answer(r, wire.encoded_size(q), wire.encoded_size(r))
+            a = core.answer_arrays(q, at_ns)
+            r = a[0]
+            out[j] = Answer(r, size(q), size(r), a[1:])
         return out
 
     def publish(self, t_ns: int, msg: wire.Estimate) -> None:
