@@ -48,7 +48,8 @@ _LOW_BITS = 2 * DIGIT_BITS
 _LOW_MASK = (1 << _LOW_BITS) - 1
 
 
-_DIGIT_TABLES: dict[tuple, list[dict[int, np.ndarray]]] = {}
+#: Per M: place k -> [e^{M d 64^k ns} for digit d] (None: not computed yet).
+_DIGIT_TABLES: dict[tuple, list[list[np.ndarray | None]]] = {}
 
 
 class _LowProducts(dict):
@@ -107,10 +108,11 @@ class Propagator:
         self._identity.flags.writeable = False
 
     def _digit(self, place: int, d: int) -> np.ndarray:
-        while len(self._digits) <= place:
-            self._digits.append({})
-        table = self._digits[place]
-        F = table.get(d)
+        digits = self._digits
+        while len(digits) <= place:
+            digits.append([None] * (1 << DIGIT_BITS))
+        table = digits[place]
+        F = table[d]
         if F is None:
             F = _expm(self._M * ((d << (DIGIT_BITS * place)) / NS_PER_S))
             table[d] = F
@@ -133,32 +135,38 @@ class Propagator:
     def transition(self, dt_ns: int) -> np.ndarray:
         """e^{M dt} for an elapsed time of ``dt_ns`` nanoseconds (>= 0): s(t0+dt) = F s(t0).
         The product of its digits' maps, lowest place first (the two lowest as one kept product)."""
-        cached = self._cache.get(dt_ns)
-        if cached is not None:
-            return cached
-        if dt_ns == 0:
-            return self._identity
-        if dt_ns < 0:
+        cache = self._cache
+        F = cache.get(dt_ns)
+        if F is not None:
+            return F
+        if dt_ns <= 0:
+            if dt_ns == 0:
+                return self._identity
             raise ValueError(f"elapsed time must be >= 0 ns; got {dt_ns}")
         low = dt_ns & _LOW_MASK
-        F: np.ndarray | None = self._lows.get(low)
-        if F is None and low:
-            F = self._low(low)
-        digits = self._digits
-        place, rest = 2, dt_ns >> _LOW_BITS
-        while rest:
-            d = rest & _DIGIT_MASK
-            if d:
-                D = digits[place].get(d) if place < len(digits) else None
-                if D is None:
-                    D = self._digit(place, d)
-                F = D if F is None else F.dot(D)
-            rest >>= DIGIT_BITS
-            place += 1
-        assert F is not None
-        if len(self._cache) >= self._cache_size:
-            self._cache.clear()
-        self._cache[dt_ns] = F
+        if low:
+            F = self._lows.get(low)
+            if F is None:
+                F = self._low(low)
+        rest = dt_ns >> _LOW_BITS
+        if rest:
+            digits = self._digits
+            place = 2
+            while rest:
+                d = rest & _DIGIT_MASK
+                if d:
+                    try:
+                        D = digits[place][d]
+                    except IndexError:
+                        D = None
+                    if D is None:
+                        D = self._digit(place, d)
+                    F = D if F is None else F.dot(D)
+                rest >>= DIGIT_BITS
+                place += 1
+        if len(cache) >= self._cache_size:
+            cache.clear()
+        cache[dt_ns] = F
         return F
 
     def maps(self, dt_ns: int) -> SegmentMaps:
@@ -176,7 +184,8 @@ class Propagator:
         n = self.n
         if dt_ns == 0:
             return s0[:n], s0[n + self.m:]
-        s = self.transition(dt_ns).dot(s0)
+        F = self._cache.get(dt_ns)
+        s = (self.transition(dt_ns) if F is None else F).dot(s0)
         return s[:n], s[n + self.m:]
 
     def propagate(self, xt0: np.ndarray, E0: np.ndarray, u_c: np.ndarray,
