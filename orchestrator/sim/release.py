@@ -97,47 +97,46 @@ class ConservativeParallel:
         W, R = set(busy_writes), set(busy_reads)   # what the earlier work writes and reads
         taken_all = W | R                          # agents no further work may write
         out: list[Group] = []
-        taken: set[int] = set()                    # sequence numbers handed over
+        back: list[Item] = []                      # looked at and not handed over: put back
         # the queue in order, popped only as far as it is looked at (the rest stays in the heap)
-        items: list[Item] = []
         pop = heapq.heappop
-        k = 0
-        while True:
-            if k == len(items):
-                if not queue:
-                    break
-                items.append(pop(queue))
-            t, ph = items[k][0], items[k][1]
+        while queue:
+            t, ph = queue[0][0], queue[0][1]
             if t >= horizon_ns:
                 break
-            j = k + 1
-            while True:
-                if j == len(items):
-                    if not queue or queue[0][0] != t or queue[0][1] != ph:
-                        break
-                    items.append(pop(queue))
-                if items[j][0] != t or items[j][1] != ph:
-                    break
-                j += 1
-            same = items[k:j]
-            k = j
-            fps = [footprint(it[3]) for it in same]
-            for comp in ([[0]] if len(same) == 1 else _components(fps)):
-                fp = union(fps[c] for c in comp)
+            it = pop(queue)
+            if not queue or queue[0][0] != t or queue[0][1] != ph:   # alone at (t, phase)
+                fp = footprint(it[3])
                 w, r = fp.writes, fp.reads
                 if w.isdisjoint(W) and w.isdisjoint(R) and r.isdisjoint(W):
-                    out.append(([same[c] for c in comp], fp))
-                    taken.update(same[c][2] for c in comp)
+                    out.append(([it], fp))
+                else:
+                    back.append(it)
                 W |= w
                 R |= r
                 taken_all |= w
                 taken_all |= r
+            else:
+                same = [it]
+                while queue and queue[0][0] == t and queue[0][1] == ph:
+                    same.append(pop(queue))
+                fps = [footprint(x[3]) for x in same]
+                for comp in _components(fps):
+                    fp = union(fps[c] for c in comp)
+                    w, r = fp.writes, fp.reads
+                    if w.isdisjoint(W) and w.isdisjoint(R) and r.isdisjoint(W):
+                        out.append(([same[c] for c in comp], fp))
+                    else:
+                        back.extend(same[c] for c in comp)
+                    W |= w
+                    R |= r
+                    taken_all |= w
+                    taken_all |= r
             if len(taken_all) >= n_agents:   # every agent is taken: nothing further can go
                 break
         push = heapq.heappush
-        for it in items:          # what was looked at and not handed over goes back
-            if it[2] not in taken:
-                push(queue, it)
+        for it in back:
+            push(queue, it)
         return out
 
 
