@@ -29,6 +29,10 @@ class _InProcessNet:
     def __init__(self, swarm: InProcessSwarm, agent_id: int) -> None:
         self.swarm = swarm
         self.id = agent_id
+        # (run, sender, target, phase, bit lengths of the query's and the reply's t_ns) -> the
+        # sizes of both: all the rest of their encodings' lengths depends on (a reply's vector
+        # lengths are fixed by its phase and the target's sizes; `wire.encoded_size`)
+        self._sizes: dict[tuple, tuple[int, int]] = {}
 
     def query(self, queries: dict[int, wire.StateQuery],
               meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, Answer]:
@@ -37,14 +41,18 @@ class _InProcessNet:
             meanwhile()
         out = {}
         runtimes = self.swarm.runtimes
-        size = wire.encoded_size
+        sizes = self._sizes
         for j, q in queries.items():
             core = runtimes[j].core
             if core is None:
                 raise NeighbourError(f"agent {j} is not initialised", j)
             a = core.answer_arrays(q, at_ns)
             r = a[0]
-            out[j] = Answer(r, size(q), size(r), a[1:])
+            key = (q.run, q.sender, j, q.phase, q.t_ns.bit_length(), r.t_ns.bit_length())
+            nbytes = sizes.get(key)
+            if nbytes is None:
+                nbytes = sizes[key] = (wire.encoded_size(q), wire.encoded_size(r))
+            out[j] = Answer(r, nbytes[0], nbytes[1], a[1:])
         return out
 
     def publish(self, t_ns: int, msg: wire.Estimate) -> None:
