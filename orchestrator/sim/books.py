@@ -114,6 +114,7 @@ class Books:
         self.record_ns = record_ns
         self.pending: dict[int, dict[int, Sample]] = {}
         self.next_row = 0                     # the first grid instant not written yet
+        self._released = -1                   # the last instant released up to
         self.index = dict.fromkeys(nbrs, 0)   # records placed for each agent so far
         self.bound: float | None = None       # D beyond which the run has diverged (set at t = 0)
         self.verdict: RunDiverged | RunZeno | None = None
@@ -332,7 +333,11 @@ class Books:
     def release(self, upto_ns: int) -> None:
         """No record before ``upto_ns`` is to come from the agents: write what is held before
         it, and before the first grid row still missing a sample (its records come later)."""
-        self._writer.put(self.rec.release, min(upto_ns, self.next_row))
+        upto = min(upto_ns, self.next_row)
+        if upto == self._released:   # nothing before it has come since (the contract above)
+            return
+        self._released = upto
+        self._writer.put(self.rec.release, upto)
 
     def drain(self, reraise: bool = True) -> None:
         """Wait until everything handed over is written (and stop the writer thread when
