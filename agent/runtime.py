@@ -40,6 +40,8 @@ Steps = Generator[Collect, dict, wire.Report]
 COMMANDS = (wire.Init, wire.Grant, wire.Schedule, wire.Window, wire.Finish, wire.Stop, wire.Fetch,
             wire.Apply, wire.NetWindow, wire.PushStep, wire.ControlStep, wire.PlanStep)
 _COMMAND_TYPES = frozenset(COMMANDS)
+#: The command objects `Runtime.run_at_once` runs.
+AT_ONCE = frozenset((wire.Grant, wire.Schedule))
 
 
 class Runtime:
@@ -79,12 +81,30 @@ class Runtime:
         try:
             cmd = payload if type(payload) in _COMMAND_TYPES else wire.decode(payload, COMMANDS, run=self.run)
             return (yield from self._dispatch(cmd))
-        except NeighbourError as exc:
+        except Exception as exc:
+            return self._failure(exc)
+
+    def run_at_once(self, cmd: wire.Grant | wire.Schedule) -> wire.Report:
+        """Run a `Grant` or `Schedule` object (`AT_ONCE`: they never wait for publications) as
+        `steps` does, without a generator (in-process); its report."""
+        try:
+            core = self._need_core()
+            if type(cmd) is wire.Grant:
+                core.grant(cmd.t_ns, cmd.cotriggered, self.net)
+            else:
+                core.schedule(cmd.t_ns, cmd.cotriggered, self.net)
+            return core.take_report()
+        except Exception as exc:
+            return self._failure(exc)
+
+    def _failure(self, exc: Exception) -> wire.Report:
+        """The error report of a command that raised ``exc``."""
+        if isinstance(exc, NeighbourError):
             return self._error(str(exc), exc.neighbour)
-        except AgentError as exc:  # WireError included
+        if isinstance(exc, AgentError):  # WireError included
             return self._error(str(exc))
-        except Exception as exc:  # a bug: report it rather than hang the orchestrator
-            return self._error(f"agent {self.agent_id}: internal error: {type(exc).__name__}: {exc}")
+        # a bug: report it rather than hang the orchestrator
+        return self._error(f"agent {self.agent_id}: internal error: {type(exc).__name__}: {exc}")
 
     def _error(self, text: str, culprit: int = -1) -> wire.Report:
         if self.core is not None:

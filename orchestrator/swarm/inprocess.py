@@ -15,7 +15,7 @@ from agent import wire
 from agent.config import AgentConfig
 from agent.core import Answer
 from agent.errors import NeighbourError
-from agent.runtime import Collect, Runtime
+from agent.runtime import AT_ONCE, Collect, Runtime
 
 from ..errors import RunError
 from .protocol import Swarm, _check_report, new_run_id
@@ -131,6 +131,11 @@ class InProcessSwarm(Swarm):
 
     def _run(self, commands: dict[int, bytes | wire.Message], what: str) -> dict[int, wire.Report]:
         """Run ``commands`` to their ends in lock-step; their checked reports in agent order."""
+        if not self.used and all(type(c) in AT_ONCE for c in commands.values()):
+            # none waits for publications: each runs to its end at once, in agent order
+            runtimes = self.runtimes
+            reports = {i: runtimes[i].run_at_once(commands[i]) for i in sorted(commands)}
+            return {i: _check_report(i, rep, what) for i, rep in reports.items()}
         running = {i: self.runtimes[i].steps(commands[i]) for i in sorted(commands)}
         sends: dict[int, Any] = dict.fromkeys(running)
         out: dict[int, wire.Report] = {}
