@@ -130,9 +130,12 @@ def phi_1(p_i: np.ndarray, eps_i: np.ndarray, neighbours: Iterable[tuple[float, 
     n_i = norm(p_i) if norm_p is None else norm_p
     total = nm.norm_A * n_i
     limit = kappa * n_i
+    aBBP, G, sqrt = nm.norm_aBBP, nm.norm_G, math.sqrt
     for k, (w, p_j, eps_j) in enumerate(neighbours):
-        pj = _clamp(p_j, limit, None if norms_j is None else norms_j[k])
-        total += w * (nm.norm_aBBP * norm(p_i - pj) + nm.norm_G * norm(eps_i - eps_j))
+        n_j = norm(p_j) if norms_j is None else norms_j[k]
+        pj = p_j * (limit / n_j) if n_j >= limit and n_j > 0.0 else p_j   # _clamp
+        d, de = p_i - pj, eps_i - eps_j
+        total += w * (aBBP * sqrt(d.dot(d)) + G * sqrt(de.dot(de)))      # norm, inlined
     return total
 
 

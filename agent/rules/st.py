@@ -10,6 +10,8 @@ next instant is max(t_k + min_interval, the one the rule computed), so that an a
 
 from __future__ import annotations
 
+import math
+
 from .. import triggering as trg
 from ..config import AgentConfig
 from . import Decision, EventContext, Param, Rule, register
@@ -43,8 +45,8 @@ def phi1_T1_clamped(cfg: AgentConfig, norms: trg.StNorms,
                     ctx: EventContext) -> tuple[float, float, float, int]:
     """`phi1_T1` and `clamped`, the norms of the p_j taken once for both."""
     n_p = trg.norm(ctx.p) if ctx.p_norm is None else ctx.p_norm
-    norm = trg.norm
-    nj = [norm(p_j) for _, _, p_j, _ in ctx.neighbours]
+    sqrt = math.sqrt   # trg.norm of an array, inlined
+    nj = [sqrt(p_j.dot(p_j)) for _, _, p_j, _ in ctx.neighbours]
     phi1 = trg.phi_1(ctx.p, ctx.eps, [(w, p_j, e_j) for _, w, p_j, e_j in ctx.neighbours],
                      cfg.kappa, norms, norm_p=n_p, norms_j=nj)
     limit = cfg.kappa * n_p
