@@ -57,7 +57,7 @@ class Protocol(_Protocol):
     def handle(self, env: "Environment", t_ns: int, phase: Phase, events: list[Event]) -> None: ...
 
 
-@dataclass
+@dataclass(slots=True)
 class _Job:
     """Commands in flight: issued at (t, phase), answered by ``left`` still, then ``then``."""
 
@@ -131,6 +131,8 @@ class Environment:
         runs beside it was chosen for not conflicting with that footprint, so an event beyond
         it could reach an agent that has already run past its instant."""
         fp, within = self._footprint(event), self._within   # type: ignore[misc]
+        if fp is within:   # (an agent's next event, made by its own work: the usual case)
+            return
         if not (fp.writes <= within.writes and fp.reads <= within.reads | within.writes):
             raise RunError(f"{event!r} (writes {sorted(fp.writes)}, reads {sorted(fp.reads)}) was "
                            f"made by work that writes {sorted(within.writes)} and reads "
