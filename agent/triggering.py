@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Iterable, NamedTuple
 
 import numpy as np
 
@@ -160,9 +160,9 @@ def st_T2(norm_p: float, norm_eps: float, mu_e: float, mu_E: float, norm_AGC: fl
     return mu_E * norm_p / denom
 
 
-@dataclass(frozen=True)
-class StSchedule:
-    """The next instant of a self-triggered agent and the condition it will be attributed to."""
+class StSchedule(NamedTuple):
+    """The next instant of a self-triggered agent and the condition it will be attributed to
+    (a named tuple: made at every event, at a third of a frozen dataclass's cost)."""
 
     T1: float
     T2: float
