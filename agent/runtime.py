@@ -39,6 +39,9 @@ Steps = Generator[Collect, dict, wire.Report]
 #: The messages an agent takes as commands.
 COMMANDS = (wire.Init, wire.Grant, wire.Schedule, wire.Window, wire.Finish, wire.Stop, wire.Fetch,
             wire.Apply, wire.NetWindow, wire.PushStep, wire.ControlStep, wire.PlanStep)
+_COMMAND_TYPES = frozenset(COMMANDS)
+#: The command objects `Runtime.run_at_once` runs.
+AT_ONCE = frozenset((wire.Grant, wire.Schedule))
 
 
 class Runtime:
@@ -71,17 +74,37 @@ class Runtime:
         except Exception as exc:  # a value msgpack cannot encode: a bug, reported as one
             return self._error(f"agent {self.agent_id}: internal error: {type(exc).__name__}: {exc}").encode()
 
-    def steps(self, payload: bytes) -> Steps:
-        """The command ``payload`` as a generator of the publications it waits for."""
+    def steps(self, payload: bytes | wire.Message) -> Steps:
+        """The command ``payload`` as a generator of the publications it waits for: its
+        encoding, or (in-process, where the orchestrator made it) the command itself, which
+        needs no decoding."""
         try:
-            cmd = wire.decode(payload, COMMANDS, run=self.run)
+            cmd = payload if type(payload) in _COMMAND_TYPES else wire.decode(payload, COMMANDS, run=self.run)
             return (yield from self._dispatch(cmd))
-        except NeighbourError as exc:
+        except Exception as exc:
+            return self._failure(exc)
+
+    def run_at_once(self, cmd: wire.Grant | wire.Schedule) -> wire.Report:
+        """Run a `Grant` or `Schedule` object (`AT_ONCE`: they never wait for publications) as
+        `steps` does, without a generator (in-process); its report."""
+        try:
+            core = self._need_core()
+            if type(cmd) is wire.Grant:
+                core.grant(cmd.t_ns, cmd.cotriggered, self.net)
+            else:
+                core.schedule(cmd.t_ns, cmd.cotriggered, self.net)
+            return core.take_report()
+        except Exception as exc:
+            return self._failure(exc)
+
+    def _failure(self, exc: Exception) -> wire.Report:
+        """The error report of a command that raised ``exc``."""
+        if isinstance(exc, NeighbourError):
             return self._error(str(exc), exc.neighbour)
-        except AgentError as exc:  # WireError included
+        if isinstance(exc, AgentError):  # WireError included
             return self._error(str(exc))
-        except Exception as exc:  # a bug: report it rather than hang the orchestrator
-            return self._error(f"agent {self.agent_id}: internal error: {type(exc).__name__}: {exc}")
+        # a bug: report it rather than hang the orchestrator
+        return self._error(f"agent {self.agent_id}: internal error: {type(exc).__name__}: {exc}")
 
     def _error(self, text: str, culprit: int = -1) -> wire.Report:
         if self.core is not None:
@@ -95,6 +118,10 @@ class Runtime:
         return self.core
 
     def _dispatch(self, cmd: wire.Message) -> Steps:
+        if type(cmd) is wire.Grant:   # the scheduled rules' commands first: most of a run's
+            core = self._need_core()
+            core.grant(cmd.t_ns, cmd.cotriggered, self.net)
+            return core.take_report()
         if isinstance(cmd, wire.Init):
             cfg = AgentConfig.from_wire(cmd.config)
             if cfg.agent_id != self.agent_id or cfg.run != self.run:
@@ -107,9 +134,7 @@ class Runtime:
                 run=self.run, agent=self.agent_id, error=None, culprit=-1, next_ns=-1,
                 events=[], messages=[], telemetry=[])
         core = self._need_core()
-        if isinstance(cmd, wire.Grant):
-            core.grant(cmd.t_ns, cmd.cotriggered, self.net)
-        elif isinstance(cmd, wire.Schedule):
+        if isinstance(cmd, wire.Schedule):
             core.schedule(cmd.t_ns, cmd.cotriggered, self.net)
         elif isinstance(cmd, wire.Window):
             if core.mode != "monitored":

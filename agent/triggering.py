@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Iterable, NamedTuple
 
 import numpy as np
 
@@ -130,9 +130,12 @@ def phi_1(p_i: np.ndarray, eps_i: np.ndarray, neighbours: Iterable[tuple[float, 
     n_i = norm(p_i) if norm_p is None else norm_p
     total = nm.norm_A * n_i
     limit = kappa * n_i
+    aBBP, G, sqrt = nm.norm_aBBP, nm.norm_G, math.sqrt
     for k, (w, p_j, eps_j) in enumerate(neighbours):
-        pj = _clamp(p_j, limit, None if norms_j is None else norms_j[k])
-        total += w * (nm.norm_aBBP * norm(p_i - pj) + nm.norm_G * norm(eps_i - eps_j))
+        n_j = norm(p_j) if norms_j is None else norms_j[k]
+        pj = p_j * (limit / n_j) if n_j >= limit and n_j > 0.0 else p_j   # _clamp
+        d, de = p_i - pj, eps_i - eps_j
+        total += w * (aBBP * sqrt(d.dot(d)) + G * sqrt(de.dot(de)))      # norm, inlined
     return total
 
 
@@ -157,9 +160,9 @@ def st_T2(norm_p: float, norm_eps: float, mu_e: float, mu_E: float, norm_AGC: fl
     return mu_E * norm_p / denom
 
 
-@dataclass(frozen=True)
-class StSchedule:
-    """The next instant of a self-triggered agent and the condition it will be attributed to."""
+class StSchedule(NamedTuple):
+    """The next instant of a self-triggered agent and the condition it will be attributed to
+    (a named tuple: made at every event, at a third of a frozen dataclass's cost)."""
 
     T1: float
     T2: float

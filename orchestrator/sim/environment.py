@@ -57,7 +57,7 @@ class Protocol(_Protocol):
     def handle(self, env: "Environment", t_ns: int, phase: Phase, events: list[Event]) -> None: ...
 
 
-@dataclass
+@dataclass(slots=True)
 class _Job:
     """Commands in flight: issued at (t, phase), answered by ``left`` still, then ``then``."""
 
@@ -101,6 +101,9 @@ class Environment:
         self._outbox: dict[int, bytes] = {}
         self._outbox_what: list[str] = []
         self._within: Footprint | None = None   # the footprint of the work being done
+        # a swarm in this process takes the commands as objects (nothing to decode); others
+        # their encodings
+        self._objects = bool(getattr(swarm, "takes_messages", False))
 
     # ---------------------------------------------------------------- what handlers call
     def schedule(self, t_ns: int, event: Event) -> None:
@@ -128,6 +131,8 @@ class Environment:
         runs beside it was chosen for not conflicting with that footprint, so an event beyond
         it could reach an agent that has already run past its instant."""
         fp, within = self._footprint(event), self._within   # type: ignore[misc]
+        if fp is within:   # (an agent's next event, made by its own work: the usual case)
+            return
         if not (fp.writes <= within.writes and fp.reads <= within.reads | within.writes):
             raise RunError(f"{event!r} (writes {sorted(fp.writes)}, reads {sorted(fp.reads)}) was "
                            f"made by work that writes {sorted(within.writes)} and reads "
@@ -141,15 +146,18 @@ class Environment:
                            f"a later instant", agent=agent)
         return next_ns
 
-    def command(self, commands: dict[int, bytes], what: str,
+    def command(self, commands: dict[int, bytes | wire.Message], what: str,
                 then: Callable[[dict[int, wire.Report]], None], footprint: Footprint) -> None:
         """Send ``commands`` to their agents; ``then(reports)`` (in agent order) once all have
         answered. ``footprint``: what the commands and the events their reports lead to touch
         (its writes hold every commanded agent); while they are in flight, no conflicting
-        event is handed over."""
+        event is handed over. A command is its encoding or the message itself (encoded here
+        for a swarm that takes bytes only)."""
         if not commands:
             then({})
             return
+        if not self._objects:
+            commands = {i: c if type(c) is bytes else c.encode() for i, c in commands.items()}
         if self.release.waits:
             then(self.swarm.command(commands, what))
             return

@@ -15,7 +15,7 @@ from agent import wire
 from agent.config import AgentConfig
 from agent.core import Answer
 from agent.errors import NeighbourError
-from agent.runtime import Collect, Runtime
+from agent.runtime import AT_ONCE, Collect, Runtime
 
 from ..errors import RunError
 from .protocol import Swarm, _check_report, new_run_id
@@ -29,6 +29,10 @@ class _InProcessNet:
     def __init__(self, swarm: InProcessSwarm, agent_id: int) -> None:
         self.swarm = swarm
         self.id = agent_id
+        # (run, sender, target, phase, bit lengths of the query's and the reply's t_ns) -> the
+        # sizes of both: all the rest of their encodings' lengths depends on (a reply's vector
+        # lengths are fixed by its phase and the target's sizes; `wire.encoded_size`)
+        self._sizes: dict[tuple, tuple[int, int]] = {}
 
     def query(self, queries: dict[int, wire.StateQuery],
               meanwhile: Callable[[], None] | None = None, at_ns: int | None = None) -> dict[int, Answer]:
@@ -37,12 +41,18 @@ class _InProcessNet:
             meanwhile()
         out = {}
         runtimes = self.swarm.runtimes
+        sizes = self._sizes
         for j, q in queries.items():
             core = runtimes[j].core
             if core is None:
                 raise NeighbourError(f"agent {j} is not initialised", j)
-            r = core.answer(q, at_ns)
-            out[j] = Answer(r, wire.encoded_size(q), wire.encoded_size(r))
+            a = core.answer_arrays(q, at_ns)
+            r = a[0]
+            key = (q.run, q.sender, j, q.phase, q.t_ns.bit_length(), r.t_ns.bit_length())
+            nbytes = sizes.get(key)
+            if nbytes is None:
+                nbytes = sizes[key] = (wire.encoded_size(q), wire.encoded_size(r))
+            out[j] = Answer(r, nbytes[0], nbytes[1], a[1:])
         return out
 
     def publish(self, t_ns: int, msg: wire.Estimate) -> None:
@@ -86,6 +96,8 @@ class InProcessSwarm(Swarm):
     """
 
     transport = "inprocess"
+    #: Commands may be handed over as message objects (made in this process: not decoded).
+    takes_messages = True
 
     def __init__(self, run_id: str | None = None) -> None:
         self.run_id = run_id or new_run_id()
@@ -102,7 +114,7 @@ class InProcessSwarm(Swarm):
                                                   _InProcessNet(self, cfg.agent_id))
         self.command({c.agent_id: wire.Init(self.run_id, c.to_wire()).encode() for c in configs}, "Init")
 
-    def submit(self, commands: dict[int, bytes], what: str) -> None:
+    def submit(self, commands: dict[int, bytes | wire.Message], what: str) -> None:
         busy = sorted(set(commands) & self._done.keys())
         if busy:
             raise RunError(f"{what}: agents {busy} have a report not yet collected; expected "
@@ -117,8 +129,13 @@ class InProcessSwarm(Swarm):
                            f"is outstanding; expected a submit before it")
         return {i: done.pop(i) for i in ids}
 
-    def _run(self, commands: dict[int, bytes], what: str) -> dict[int, wire.Report]:
+    def _run(self, commands: dict[int, bytes | wire.Message], what: str) -> dict[int, wire.Report]:
         """Run ``commands`` to their ends in lock-step; their checked reports in agent order."""
+        if not self.used and all(type(c) in AT_ONCE for c in commands.values()):
+            # none waits for publications: each runs to its end at once, in agent order
+            runtimes = self.runtimes
+            reports = {i: runtimes[i].run_at_once(commands[i]) for i in sorted(commands)}
+            return {i: _check_report(i, rep, what) for i, rep in reports.items()}
         running = {i: self.runtimes[i].steps(commands[i]) for i in sorted(commands)}
         sends: dict[int, Any] = dict.fromkeys(running)
         out: dict[int, wire.Report] = {}
