@@ -209,10 +209,20 @@ class MessageRecord:
 
     def json_bytes(self) -> bytes:
         """`dumps(self.to_json())`, formatted directly: the hot path of a run's recording."""
-        if self.fate:
-            return dumps(self.to_json())
-        return (f'{{"t":{self.t_ns / NS!r},"t_ns":{self.t_ns},"sender":{self.sender},'
-                f'"receiver":{self.receiver},"kind":"{self.kind}","bytes":{self.nbytes}}}').encode()
+        t_ns, sender, receiver, kind, nbytes, fate = (self.t_ns, self.sender, self.receiver,
+                                                      self.kind, self.nbytes, self.fate)
+        if not fate:
+            return (f'{{"t":{t_ns / NS!r},"t_ns":{t_ns},"sender":{sender},'
+                    f'"receiver":{receiver},"kind":"{kind}","bytes":{nbytes}}}').encode()
+        arrival, resent = self.arrival_ns, self.resent
+        if type(t_ns) is int and type(sender) is int and type(receiver) is int and \
+                type(nbytes) is int and type(arrival) is int and type(kind) is str and \
+                type(fate) is str and (resent is False or resent is True):
+            return (f'{{"t":{_FLOAT(t_ns / NS)},"t_ns":{t_ns},"sender":{sender},'
+                    f'"receiver":{receiver},"kind":{_STR(kind)},"bytes":{nbytes},'
+                    f'"fate":{_STR(fate)},"arrival_ns":{arrival}'
+                    + (',"resent":true}' if resent else '}')).encode()
+        return dumps(self.to_json())
 
     @classmethod
     def from_json(cls, r: dict) -> "MessageRecord":

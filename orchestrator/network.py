@@ -395,7 +395,8 @@ class Transit:
 
 
 class _Link:
-    __slots__ = ("spec", "bg", "count", "free_ns", "bad", "outages")
+    __slots__ = ("spec", "bg", "count", "free_ns", "bad", "outages", "draws", "pos", "delay_ns",
+                 "p_loss")
 
     def __init__(self, spec: LinkSpec, key: tuple[int, int], outages: list[Outage]) -> None:
         self.spec = spec
@@ -404,6 +405,16 @@ class _Link:
         self.free_ns = 0           # when the link has sent everything queued
         self.bad = False           # Gilbert-Elliott state
         self.outages = outages
+        self.draws: list[float] = []   # the uniforms of the next messages, four a message
+        self.pos = 0                   # the next message's first uniform in ``draws``
+        d = spec.delay                 # a constant delay, in ns (None: drawn)
+        self.delay_ns = int(round(d.seconds(0.0) * NS)) if not d.dist else None
+        self.p_loss = None if spec.loss.gilbert else spec.loss.p   # Bernoulli loss, or None
+
+
+#: Messages whose draws a link takes from its generator at once: Philox's outputs are a stream,
+#: so a block of 4 * _BLOCK outputs is the same as _BLOCK blocks of four, at one call's cost.
+_BLOCK = 256
 
 
 def philox_block(seed: int, sender: int, receiver: int, index: int) -> np.ndarray:
@@ -434,27 +445,41 @@ class Network:
 
     def send(self, t_ns: int, sender: int, receiver: int, nbytes: int) -> Transit:
         """Put a message of ``nbytes`` on link sender -> receiver at ``t_ns``."""
-        link = self._link(sender, receiver)
+        return Transit(*self.fate(t_ns, sender, receiver, nbytes))
+
+    def fate(self, t_ns: int, sender: int, receiver: int, nbytes: int) -> tuple[int, str, int]:
+        """`send`, as the tuple (arrival_ns, fate, index) of its `Transit`."""
+        link = self._links.get((sender, receiver)) or self._link(sender, receiver)
         k = link.count
-        link.count += 1
-        raw = link.bg.random_raw(4)
-        u_delay, u_loss, u_state = ((int(r) >> 11) * _U53 for r in raw[:3])
+        link.count = k + 1
+        p = link.pos
+        draws = link.draws
+        if p == len(draws):   # u = (r >> 11) 2^-53, exact in float64 as in Python
+            draws = link.draws = ((link.bg.random_raw(4 * _BLOCK) >> 11) * _U53).tolist()
+            p = 0
+        link.pos = p + 4
+        u_loss = draws[p + 1]
         spec = link.spec
         start = t_ns
         if spec.bandwidth is not None:
             start = max(t_ns, link.free_ns)
             link.free_ns = start + int(round(nbytes / spec.bandwidth * NS))
             start = link.free_ns
-        arrival = start + int(round(spec.delay.seconds(u_delay) * NS))
-        loss = spec.loss
-        if loss.gilbert:
+        delay_ns = link.delay_ns
+        arrival = start + (delay_ns if delay_ns is not None
+                           else int(round(spec.delay.seconds(draws[p]) * NS)))
+        p_loss = link.p_loss
+        if p_loss is not None:
+            lost = u_loss < p_loss
+        else:
+            loss = spec.loss
+            u_state = draws[p + 2]
             link.bad = (u_state >= loss.p_bad_good) if link.bad else (u_state < loss.p_good_bad)
             lost = u_loss < (loss.loss_bad if link.bad else loss.loss_good)
-        else:
-            lost = u_loss < loss.p
-        for o in link.outages:
-            if t_ns < o.to_ns and arrival >= o.from_ns:
-                return Transit(-1, FATE_OUTAGE, k)
+        if link.outages:
+            for o in link.outages:
+                if t_ns < o.to_ns and arrival >= o.from_ns:
+                    return -1, FATE_OUTAGE, k
         if lost:
-            return Transit(-1, FATE_LOST, k)
-        return Transit(arrival, FATE_DELIVERED, k)
+            return -1, FATE_LOST, k
+        return arrival, FATE_DELIVERED, k

@@ -16,7 +16,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from agent.records import (COND_INIT, NS, EventRecord, FormationRecord, MessageRecord, Record)
+from agent.records import (COND_INIT, FATE_DELIVERED, NS, EventRecord, FormationRecord, MessageRecord,
+                            Record)
 
 from .metrics import settling_report
 
@@ -52,6 +53,8 @@ class Tally:
         # messages without a fate as they come: (sender, receiver, kind) -> [count, bytes],
         # folded into the agents' counts when these are read (`_fold`): one look-up a message
         self._pairs: dict[tuple[int, int, str], list[int]] = {}
+        # messages with a fate, likewise: (sender, receiver, kind, delivered, resent) -> [count, bytes]
+        self._fated: dict[tuple[int, int, str, bool, bool], list[int]] = {}
 
     def _of(self, i: int) -> _AgentCounts:
         a = self._agents.get(i)
@@ -99,7 +102,7 @@ class Tally:
         c[1] += nbytes
 
     def _fold(self) -> None:
-        """Move the counts of `message_sent` into the agents' counts."""
+        """Move the counts of `message_sent` and `message` into the agents' counts."""
         pairs, self._pairs = self._pairs, {}
         for (sender, receiver, kind), (count, nbytes) in pairs.items():
             s, d = self._of(sender), self._of(receiver)
@@ -107,24 +110,31 @@ class Tally:
             s.bytes_sent += nbytes
             d.received[kind] += count
             d.bytes_received += nbytes
+        fated, self._fated = self._fated, {}
+        for (sender, receiver, kind, delivered, resent), (count, nbytes) in fated.items():
+            s, d = self._of(sender), self._of(receiver)
+            s.sent[kind] += count
+            s.bytes_sent += nbytes
+            if resent:
+                s.resent += count
+            if not delivered:
+                s.lost += count
+                continue
+            s.delivered += count
+            d.received[kind] += count
+            d.bytes_received += nbytes
 
     def message(self, m: MessageRecord) -> None:
         if not m.fate:
             self.message_sent(m.sender, m.receiver, m.kind, m.nbytes)
             return
-        s, d = self._of(m.sender), self._of(m.receiver)
-        s.sent[m.kind] += 1
-        s.bytes_sent += m.nbytes
-        if m.fate:
-            self.network = True
-            if m.resent:
-                s.resent += 1
-            if not m.delivered:
-                s.lost += 1
-                return
-            s.delivered += 1
-        d.received[m.kind] += 1
-        d.bytes_received += m.nbytes
+        self.network = True
+        key = (m.sender, m.receiver, m.kind, m.fate == FATE_DELIVERED, bool(m.resent))
+        c = self._fated.get(key)
+        if c is None:
+            c = self._fated[key] = [0, 0]
+        c[0] += 1
+        c[1] += m.nbytes
 
     def formation(self, f: FormationRecord) -> None:
         self._t.append(f.t_ns / NS)

@@ -34,11 +34,12 @@ class NetworkLinks:
 
     def __init__(self, spec: NetworkSpec) -> None:
         self.net = Network(spec)
+        self._fate = self.net.fate
 
     def send(self, t_ns: int, sender: int, receiver: int, kind: str, nbytes: int,
              resent: bool = False) -> MessageRecord:
-        tr = self.net.send(t_ns, sender, receiver, nbytes)
-        return MessageRecord(t_ns, sender, receiver, kind, nbytes, tr.arrival_ns, tr.fate, resent)
+        arrival, fate, _ = self._fate(t_ns, sender, receiver, nbytes)
+        return MessageRecord(t_ns, sender, receiver, kind, nbytes, arrival, fate, resent)
 
 
 Links = IdealLinks | NetworkLinks
@@ -88,6 +89,13 @@ class Mailbox:
         if (a := arrival_of(m)) >= 0:
             heapq.heappush(self._under_way[m.receiver, m.sender], (a, m.t_ns))
 
+    def post_all(self, ms: Iterable[MessageRecord]) -> None:
+        """`post` each of ``ms``."""
+        under_way, push = self._under_way, heapq.heappush
+        for m in ms:
+            if (a := m.arrival_ns if m.fate else m.t_ns) >= 0:
+                push(under_way[m.receiver, m.sender], (a, m.t_ns))
+
     def newest(self, receiver: int, sender: int, t_ns: int) -> int:
         """The send instant of the newest publication of ``sender`` at ``receiver`` by ``t_ns``
         (asked in increasing ``t_ns``)."""
@@ -100,3 +108,20 @@ class Mailbox:
                 newest = s
         self._newest[key] = newest
         return newest
+
+    def newest_all(self, receiver: int, senders: Iterable[int], t_ns: int) -> list[int]:
+        """`newest` of each of ``senders``, in their order."""
+        under_way, known, pop = self._under_way, self._newest, heapq.heappop
+        out = []
+        for sender in senders:
+            key = (receiver, sender)
+            heap = under_way[key]
+            newest = known[key]
+            if heap and heap[0][0] <= t_ns:
+                while heap and heap[0][0] <= t_ns:
+                    s = pop(heap)[1]
+                    if s > newest:
+                        newest = s
+                known[key] = newest
+            out.append(newest)
+        return out

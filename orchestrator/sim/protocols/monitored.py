@@ -55,10 +55,13 @@ class Monitored:
                 for i, rep in reports.items():
                     env.record_report(i, rep)
         else:
-            cmds, sent = self._through_links(env, t0, t1)
+            cmds, sent, expected = self._through_links(env, t0, t1)
 
             def checked(reports: dict[int, wire.Report]) -> None:
                 for i, rep in reports.items():
+                    if rep.messages == expected[i]:   # as sent, in the links' order (the rule)
+                        env.record_report(i, rep, sent[i])
+                        continue
                     got = (MessageRecord.from_wire(v) for v in rep.messages)
                     env.record_report(i, rep, match_sent(i, got, sent[i], f"the window [{t0}, {t1}) ns"))
         if t1 < env.horizon_ns:
@@ -66,20 +69,24 @@ class Monitored:
         env.command(cmds, what, checked, self.everyone)
 
     def _through_links(self, env: Environment, t0: int, t1: int):
-        """The window's commands, with the publication each check uses, and the links' records
-        of every publication sent in it, by sender."""
+        """The window's commands, with the publication each check uses; the links' records of
+        every publication sent in it, by sender, and their wire forms as the sender reports them."""
         agents, adj, period = env.agents, self.adj, self.period_ns
         first = -(-t0 // period) * period
         use: dict[int, list[int]] = {i: [] for i in agents}
         sent: dict[int, list[MessageRecord]] = {i: [] for i in agents}
+        expected: dict[int, list[list]] = {i: [] for i in agents}
+        send, run, n = env.links.send, env.run_id, self.n
+        post, newest = self.mailbox.post_all, self.mailbox.newest_all
+        kind = KIND_PUBLICATION
         for t in range(first, min(t1, env.horizon_ns), period):
             for j in agents:
-                nbytes = wire.estimate_size(env.run_id, t, j, self.n)
-                for i in adj[j]:
-                    m = env.links.send(t, j, i, KIND_PUBLICATION, nbytes)
-                    sent[j].append(m)
-                    self.mailbox.post(m)
+                nbytes = wire.estimate_size(run, t, j, n)
+                ms = [send(t, j, i, kind, nbytes) for i in adj[j]]
+                sent[j] += ms
+                expected[j] += [[t, j, i, kind, nbytes] for i in adj[j]]
+                post(ms)
             for i in agents:
-                use[i].extend(self.mailbox.newest(i, j, t) for j in adj[i])
-        cmds = {i: wire.NetWindow(env.run_id, t0, t1, use[i]).encode() for i in agents}
-        return cmds, sent
+                use[i] += newest(i, adj[i], t)
+        cmds = {i: wire.NetWindow(run, t0, t1, use[i]).encode() for i in agents}
+        return cmds, sent, expected
