@@ -9,12 +9,14 @@ for, to wait for a live viewer and to pace the run: delays outside the model).
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from agent import rules, trace, wire
 from agent.config import AgentConfig
@@ -152,6 +154,18 @@ def _on_time(bar: Progress | None, pace: float | None) -> Callable[[int], None] 
     return lambda t: (pacer(t), bar.update_to(t / NS))
 
 
+@contextmanager
+def _frozen_heap() -> Iterator[None]:
+    """The objects alive before the run (modules, the scenario, sympy's caches) kept out of the
+    cyclic collector's sight while it runs (`gc.freeze`): each full collection would walk them
+    all again, a tenth of a monitored run's CPU; they are handed back to it afterwards."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         options: RunOptions = RunOptions()) -> RunResult:
     """Run ``rule`` ("st", "et", ...) on ``scenario`` with the agents of ``swarm`` (not started
@@ -221,7 +235,8 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         swarm.start(configs)
         if options.on_start is not None:
             options.on_start(swarm)
-        env.run(protocol_for(rule_cls.mode, scenario, adj, links, rule))
+        with _frozen_heap():
+            env.run(protocol_for(rule_cls.mode, scenario, adj, links, rule))
         env.finish(wire.Finish(swarm.run_id, horizon_ns).encode())
         books.drain()
     except RunDiverged as exc:  # a result, not a failure: the run stops there, its log finished
