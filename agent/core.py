@@ -355,10 +355,11 @@ class AgentCore(AgentState):
         self._telemetry_until(t_ns)
         xt, E, x_hat, z = self._own(t_ns)
         self._check = (t_ns, xt, E, z)
-        msg = wire.Estimate(self.run, t_ns, self.id, x_hat.tolist())
+        me = self.id
+        msg = wire.Estimate(self.run, t_ns, me, x_hat.tolist())
         nbytes = wire.encoded_size(msg)
-        for j in self.neighbour_ids:
-            self.messages.append(message_wire(t_ns, self.id, j, KIND_PUBLICATION, nbytes))
+        self.messages += [message_wire(t_ns, me, j, KIND_PUBLICATION, nbytes)
+                          for j in self.neighbour_ids]
         return msg
 
     def end_check(self, t_ns: int, received: dict[int, wire.Estimate],
@@ -369,18 +370,21 @@ class AgentCore(AgentState):
         assert self._check is not None and self._check[0] == t_ns
         _, xt, E, z_i = self._check
         zs = []
+        n, weights, z_of, check_finite = self.cfg.n, self.weights, self._z_of, wire.check_finite
         for j in self.neighbour_ids:
             s = t_ns if times is None else times.get(j, -1)
             if s < 0:
                 continue
-            if j not in received:
-                raise NeighbourError(f"agent {self.id}: no estimate from neighbour {j} at t = {s} ns", j)
-            m = received[j]
-            wire.check_finite(m)
-            if m.sender != j or m.t_ns != s or len(m.x_hat) != self.cfg.n:
+            try:
+                m = received[j]
+            except KeyError:
+                raise NeighbourError(f"agent {self.id}: no estimate from neighbour {j} at t = {s} ns",
+                                     j) from None
+            check_finite(m)
+            if m.sender != j or m.t_ns != s or len(m.x_hat) != n:
                 raise WireError(f"agent {self.id}: estimate from {m.sender} at {m.t_ns} ns; "
-                                f"expected agent {j} at {s} ns with {self.cfg.n} components")
-            zs.append((self.weights[j], self._z_of(j, s, m.x_hat)))
+                                f"expected agent {j} at {s} ns with {n} components")
+            zs.append((weights[j], z_of(j, s, m.x_hat)))
         p = trg.combined_measurement(z_i, zs)
         eps = self._C.dot(E)
         details = None

@@ -19,6 +19,20 @@ class EventTriggered(Rule):
     conditions = (trg.COND_13, trg.COND_14)
 
     def check(self, ctx: CheckContext) -> Verdict:
-        v = trg.et_check(ctx.p_now, ctx.p_held, ctx.eps_now, ctx.eps_at_event,
-                         self.cfg.mu_e, self.cfg.mu_E, self.cfg.reading_14)
-        return Verdict(v.condition, v.norm_e, {"eps_watched": v.norm_eps_watched})
+        cfg = self.cfg
+        reading = cfg.reading_14
+        if reading != "stale" and reading != "literal":   # et_check names the problem
+            trg.et_check(ctx.p_now, ctx.p_held, ctx.eps_now, ctx.eps_at_event, cfg.mu_e, cfg.mu_E,
+                         reading)
+        # `trg.et_check`'s norms and comparisons, in its order, without its verdict object
+        p_now, norm = ctx.p_now, trg.norm
+        n_e = norm(ctx.p_held - p_now)
+        n_p = norm(p_now)
+        n_w = norm(ctx.eps_now - ctx.eps_at_event if reading == "stale" else ctx.eps_now)
+        if n_e > 0.0 and n_e >= cfg.mu_e * n_p:
+            condition: str | None = trg.COND_13
+        elif n_w > 0.0 and n_w >= cfg.mu_E * n_p:
+            condition = trg.COND_14
+        else:
+            condition = None
+        return Verdict(condition, n_e, {"eps_watched": n_w})

@@ -26,6 +26,11 @@ class IdealLinks:
              resent: bool = False) -> MessageRecord:
         return MessageRecord(t_ns, sender, receiver, kind, nbytes)
 
+    def send_all(self, t_ns: int, sender: int, receivers: Iterable[int], kind: str,
+                 nbytes: int) -> list[MessageRecord]:
+        """`send` to each of ``receivers``, in their order."""
+        return [MessageRecord(t_ns, sender, r, kind, nbytes) for r in receivers]
+
 
 class NetworkLinks:
     """The network model: delays, losses, outages, bandwidth (`orchestrator.network.Network`)."""
@@ -40,6 +45,16 @@ class NetworkLinks:
              resent: bool = False) -> MessageRecord:
         arrival, fate, _ = self._fate(t_ns, sender, receiver, nbytes)
         return MessageRecord(t_ns, sender, receiver, kind, nbytes, arrival, fate, resent)
+
+    def send_all(self, t_ns: int, sender: int, receivers: Iterable[int], kind: str,
+                 nbytes: int) -> list[MessageRecord]:
+        """`send` to each of ``receivers``, in their order."""
+        out = []
+        fate_of, record = self._fate, MessageRecord
+        for r in receivers:
+            arrival, fate, _ = fate_of(t_ns, sender, r, nbytes)
+            out.append(record(t_ns, sender, r, kind, nbytes, arrival, fate, False))
+        return out
 
 
 Links = IdealLinks | NetworkLinks

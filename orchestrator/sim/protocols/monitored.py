@@ -76,13 +76,13 @@ class Monitored:
         use: dict[int, list[int]] = {i: [] for i in agents}
         sent: dict[int, list[MessageRecord]] = {i: [] for i in agents}
         expected: dict[int, list[list]] = {i: [] for i in agents}
-        send, run, n = env.links.send, env.run_id, self.n
+        send_all, run, n = env.links.send_all, env.run_id, self.n
         post, newest = self.mailbox.post_all, self.mailbox.newest_all
         kind = KIND_PUBLICATION
         for t in range(first, min(t1, env.horizon_ns), period):
             for j in agents:
                 nbytes = wire.estimate_size(run, t, j, n)
-                ms = [send(t, j, i, kind, nbytes) for i in adj[j]]
+                ms = send_all(t, j, adj[j], kind, nbytes)
                 sent[j] += ms
                 expected[j] += [[t, j, i, kind, nbytes] for i in adj[j]]
                 post(ms)
