@@ -397,32 +397,66 @@ def _floats(v: Any) -> str:
     return "[" + ",".join([_j(x) for x in v]) + "]"
 
 
+def _event_bytes(agent: int, t_ns: Any, cond: Any, n_p: Any, n_e: Any, n_eps: Any, next_ns: Any,
+                 d: Any, t_sample_ns: Any = -1, ages: Any = ()) -> bytes:
+    """``dumps`` of the log form of the `EventRecord` of these fields (``ages``: (j, age) pairs),
+    formatted directly; `_Slow` (or a TypeError, ...) for a value it does not take."""
+    if type(t_ns) is not int or type(next_ns) is not int or type(d) is not dict or \
+            type(t_sample_ns) is not int:
+        raise _Slow
+    js = {}   # each detail's JSON, once (T1 and T2 are written twice)
+    for k, x in d.items():
+        if type(k) is not str:
+            raise _Slow
+        js[k] = _j(x)
+    items = ",".join([f"{_STR(k)}:{x}" for k, x in js.items()])
+    out = (f'{{"t":{_j(t_ns / NS)},"t_ns":{_INT(t_ns)},"agent":{_j(agent)},'
+           f'"condition":{_STR(cond)},"p_norm":{_j(n_p)},"e_norm":{_j(n_e)},'
+           f'"eps_norm":{_j(n_eps)},"next_t":{_j(next_ns / NS) if next_ns >= 0 else "null"},'
+           f'"T1":{js.get("T1", "null")},"T2":{js.get("T2", "null")},"details":{{{items}}}')
+    bound = decided_bound(d, next_ns - t_ns) if next_ns >= 0 else None
+    if bound is not None:
+        out += f',"bound":{_STR(bound)}'
+    if "clamped" in d:
+        out += f',"clamped":{_INT(int(d["clamped"]))}'
+    if t_sample_ns >= 0:
+        js_, as_ = [], []
+        for j, a in ages:
+            if type(j) is not int or type(a) is not int:
+                raise _Slow
+            js_.append(_INT(j))
+            as_.append(_INT(a))
+        out += f',"t_sample_ns":{_INT(t_sample_ns)},"neighbours":[{",".join(js_)}],"ages_ns":[{",".join(as_)}]'
+    return (out + "}").encode()
+
+
+_SLOW = (_Slow, TypeError, ValueError, AttributeError, OverflowError)
+
+
 def event_json(agent: int, v: list) -> bytes:
     """``dumps(EventRecord.from_wire(agent, v).to_json())``, formatted directly."""
     try:
-        if len(v) != 7:
-            raise _Slow
-        t_ns, cond, n_p, n_e, n_eps, next_ns, d = v
-        if type(t_ns) is not int or type(next_ns) is not int or type(d) is not dict:
-            raise _Slow
-        js = {}   # each detail's JSON, once (T1 and T2 are written twice)
-        for k, x in d.items():
-            if type(k) is not str:
+        if len(v) == 7:
+            return _event_bytes(agent, *v)
+        if len(v) == 9:
+            t_ns, cond, n_p, n_e, n_eps, next_ns, d, t_k, ages = v
+            if type(ages) is not list or not all(type(a) is list and len(a) == 2 for a in ages):
                 raise _Slow
-            js[k] = _j(x)
-        items = ",".join([f"{_STR(k)}:{x}" for k, x in js.items()])
-        out = (f'{{"t":{_j(t_ns / NS)},"t_ns":{_INT(t_ns)},"agent":{_j(agent)},'
-               f'"condition":{_STR(cond)},"p_norm":{_j(n_p)},"e_norm":{_j(n_e)},'
-               f'"eps_norm":{_j(n_eps)},"next_t":{_j(next_ns / NS) if next_ns >= 0 else "null"},'
-               f'"T1":{js.get("T1", "null")},"T2":{js.get("T2", "null")},"details":{{{items}}}')
-        bound = decided_bound(d, next_ns - t_ns) if next_ns >= 0 else None
-        if bound is not None:
-            out += f',"bound":{_STR(bound)}'
-        if "clamped" in d:
-            out += f',"clamped":{_INT(int(d["clamped"]))}'
-        return (out + "}").encode()
-    except (_Slow, TypeError, ValueError, AttributeError, OverflowError):
+            return _event_bytes(agent, t_ns, cond, n_p, n_e, n_eps, next_ns, d, t_k, ages)
+        raise _Slow
+    except _SLOW:
         return dumps(EventRecord.from_wire(agent, v).to_json())
+
+
+def event_record_json(ev: EventRecord) -> bytes:
+    """``dumps(ev.to_json())``, formatted directly."""
+    try:
+        if type(ev.ages_ns) is not tuple or not all(type(a) is tuple and len(a) == 2 for a in ev.ages_ns):
+            raise _Slow
+        return _event_bytes(ev.agent, ev.t_ns, ev.condition, ev.p_norm, ev.e_norm, ev.eps_norm,
+                            ev.next_ns, ev.details, ev.t_sample_ns, ev.ages_ns)
+    except _SLOW:
+        return dumps(ev.to_json())
 
 
 def message_json(v: list) -> bytes:

@@ -16,8 +16,8 @@ import random
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from agent.records import (EventRecord, MessageRecord, StateRecord, dumps, event_json,
-                           message_json, state_json)
+from agent.records import (FATES, EventRecord, MessageRecord, StateRecord, dumps, event_json,
+                           event_record_json, message_json, state_json)
 from orchestrator.log.packing import PackingWriter
 
 
@@ -64,6 +64,32 @@ def test_message_and_state_json_are_dumps_of_the_records():
         assert state_json(*fields) == dumps(StateRecord(*fields).to_json())
     fated = [10, 1, 2, "query", 40, 12, "lost", True]
     assert message_json(fated) == dumps(MessageRecord.from_wire(fated).to_json())
+
+
+def test_network_records_are_dumps_of_the_records():
+    """Under a network: a message's fate, arrival and re-send, an event's sample instant and
+    ages (the `Recorder` writes these typed records), directly as `dumps` writes them."""
+    rng = random.Random(7)
+    for k in range(2000):
+        t = rng.randint(0, 2 * 10**9)
+        m = MessageRecord(t, rng.randint(1, 64), rng.randint(1, 64),
+                          rng.choice(["query", "reply", "publication", "push"]), rng.randint(1, 500),
+                          -1 if k % 3 == 0 else t + rng.randint(0, 10**7), rng.choice(FATES),
+                          k % 4 == 0)
+        assert m.json_bytes() == dumps(m.to_json()), m
+        ages = tuple((j, rng.choice([-1, rng.randint(0, 10**7)])) for j in range(1, rng.randint(1, 5)))
+        nxt = -1 if k % 2 else t + rng.randint(0, 10**8)
+        details = {"eps_watched": abs(_float(rng))} if nxt < 0 else \
+            {"T1": abs(_float(rng)), "T2": abs(_float(rng)), "clamped": float(rng.randint(0, 2))}
+        ev = EventRecord(t, rng.randint(1, 64), rng.choice(["13", "14", "55", "58"]),
+                         abs(_float(rng)), abs(_float(rng)), abs(_float(rng)), nxt, details,
+                         t - rng.randint(0, 10**6), ages)
+        want = dumps(ev.to_json())
+        assert event_record_json(ev) == want, ev
+        assert event_json(ev.agent, ev.to_wire()) == want, ev
+    odd = MessageRecord(10, 1, 2, "query", 40, 12, "delivered", 1)   # an int for resent
+    assert odd.json_bytes() == dumps(odd.to_json()) == b'{"t":1e-08,"t_ns":10,"sender":1,' \
+        b'"receiver":2,"kind":"query","bytes":40,"fate":"delivered","arrival_ns":12,"resent":true}'
 
 
 def _file(cls: type, batched: bool, msgs: list[tuple[int, int, bytes]]) -> bytes:

@@ -17,8 +17,8 @@ from orchestrator.errors import ScenarioError
 from orchestrator.log import Log
 
 from logrecords import content, records
-from orchestrator.network import (Delay, LinkSpec, Loss, Network, NetworkSpec, Outage, philox_block,
-                                  read_network)
+from orchestrator.network import (_BLOCK, Delay, LinkSpec, Loss, Network, NetworkSpec, Outage,
+                                  philox_block, read_network)
 from orchestrator.scenario import scenario_from_dict
 from orchestrator.simulation import RunOptions, make_swarm, run
 from orchestrator.validate import Problems
@@ -88,6 +88,21 @@ def test_draws_are_counter_based_per_link() -> None:
     # message k of the link draws the k-th Philox block keyed by (seed, sender, receiver)
     u = (int(philox_block(3, 1, 2, 5)[0]) >> 11) * 2.0 ** -53
     assert seq_a[5] == 5000 + round(u * 1e-3 * NS)
+
+
+def test_draws_taken_in_blocks_are_the_counter_based_ones() -> None:
+    # a link takes its draws `_BLOCK` messages at a time: across the edges of those blocks
+    # message k still draws the k-th Philox block of its link
+    spec = NetworkSpec(LinkSpec(Delay(dist="uniform", low=0.0, high=1e-3), loss=Loss(p=0.3)), seed=9)
+    net = Network(spec)
+    got = [net.send(0, 4, 1, 40) for _ in range(2 * _BLOCK + 3)]
+    for k in (0, 1, _BLOCK - 1, _BLOCK, 2 * _BLOCK + 2):
+        u_delay, u_loss = ((int(r) >> 11) * 2.0 ** -53 for r in philox_block(9, 4, 1, k)[:2])
+        lost = u_loss < 0.3
+        assert got[k].index == k
+        assert got[k].fate == (FATE_LOST if lost else FATE_DELIVERED)
+        assert got[k].arrival_ns == (-1 if lost else round(u_delay * 1e-3 * NS))
+    assert {g.fate for g in got} == {FATE_LOST, FATE_DELIVERED}
 
 
 def test_fifo_on_a_bandwidth_limited_link_hand_computed() -> None:

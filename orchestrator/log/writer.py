@@ -41,7 +41,8 @@ from typing import Any, Protocol
 from mcap.writer import CompressionType, Writer
 
 from agent.records import (AGENT_CHANNELS, TOPIC_ERROR, TOPIC_FORMATION, ErrorRecord, EventRecord,
-                           FormationRecord, MessageRecord, StateRecord, dumps, topic)
+                           FormationRecord, MessageRecord, StateRecord, dumps,
+                           event_record_json, topic)
 
 from .framing import CHECKSUM_KEY, LIBRARY, PROFILE, metadata_checksum
 from .packing import PackingWriter
@@ -219,7 +220,7 @@ class Recorder:
         self._put(self._msg[m.sender], m.t_ns, m.json_bytes(), src)
 
     def event(self, ev: EventRecord, src: tuple[int, int] = (0, 0)) -> None:
-        self._put(self._evt[ev.agent], ev.t_ns, dumps(ev.to_json()), src)
+        self._put(self._evt[ev.agent], ev.t_ns, event_record_json(ev), src)
 
     def message_data(self, sender: int, t_ns: int, data: bytes, agent: int = 0, index: int = 0) -> None:
         """`message` of a record already in its log bytes (`agent.records.message_json`);

@@ -87,6 +87,14 @@ def match_sent(agent: int, reported: Iterable[MessageRecord], sent: Iterable[Mes
     return out
 
 
+def match_sent_wire(agent: int, reported: list, sent: list[MessageRecord], what: str) -> list[MessageRecord]:
+    """`match_sent` of the wire forms an agent reports (`agent.records.message_wire`); when they
+    are the links' records in their order, as the agents make them, that is ``sent`` itself."""
+    if reported == [[m.t_ns, m.sender, m.receiver, m.kind, m.nbytes] for m in sent]:
+        return sent
+    return match_sent(agent, (MessageRecord.from_wire(v) for v in reported), sent, what)
+
+
 class Mailbox:
     """What each receiver holds of each sender's publications: the newest one that has arrived.
 

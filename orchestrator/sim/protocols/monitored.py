@@ -19,7 +19,7 @@ from agent.units import NS
 
 from ..environment import Environment
 from ..events import Checks, Event, Phase
-from ..links import Mailbox, match_sent
+from ..links import Mailbox, match_sent_wire
 from ..release import Footprint
 
 
@@ -55,27 +55,23 @@ class Monitored:
                 for i, rep in reports.items():
                     env.record_report(i, rep)
         else:
-            cmds, sent, expected = self._through_links(env, t0, t1)
+            cmds, sent = self._through_links(env, t0, t1)
 
             def checked(reports: dict[int, wire.Report]) -> None:
                 for i, rep in reports.items():
-                    if rep.messages == expected[i]:   # as sent, in the links' order (the rule)
-                        env.record_report(i, rep, sent[i])
-                        continue
-                    got = (MessageRecord.from_wire(v) for v in rep.messages)
-                    env.record_report(i, rep, match_sent(i, got, sent[i], f"the window [{t0}, {t1}) ns"))
+                    env.record_report(i, rep, match_sent_wire(i, rep.messages, sent[i],
+                                                              f"the window [{t0}, {t1}) ns"))
         if t1 < env.horizon_ns:
             env.schedule(t1, Checks(0, self._end(env, t1)))
         env.command(cmds, what, checked, self.everyone)
 
     def _through_links(self, env: Environment, t0: int, t1: int):
-        """The window's commands, with the publication each check uses; the links' records of
-        every publication sent in it, by sender, and their wire forms as the sender reports them."""
+        """The window's commands, with the publication each check uses, and the links' records
+        of every publication sent in it, by sender."""
         agents, adj, period = env.agents, self.adj, self.period_ns
         first = -(-t0 // period) * period
         use: dict[int, list[int]] = {i: [] for i in agents}
         sent: dict[int, list[MessageRecord]] = {i: [] for i in agents}
-        expected: dict[int, list[list]] = {i: [] for i in agents}
         send_all, run, n = env.links.send_all, env.run_id, self.n
         post, newest = self.mailbox.post_all, self.mailbox.newest_all
         kind = KIND_PUBLICATION
@@ -84,9 +80,8 @@ class Monitored:
                 nbytes = wire.estimate_size(run, t, j, n)
                 ms = send_all(t, j, adj[j], kind, nbytes)
                 sent[j] += ms
-                expected[j] += [[t, j, i, kind, nbytes] for i in adj[j]]
                 post(ms)
             for i in agents:
                 use[i] += newest(i, adj[i], t)
         cmds = {i: wire.NetWindow(run, t0, t1, use[i]).encode() for i in agents}
-        return cmds, sent, expected
+        return cmds, sent

@@ -24,7 +24,7 @@ from agent.records import KIND_QUERY, KIND_REPLY, MessageRecord
 from ...errors import RunError
 from ..environment import Environment
 from ..events import Application, Arrival, Delivery, Event, Phase, Sample, Timeout
-from ..links import arrival_of, match_sent
+from ..links import arrival_of, match_sent_wire
 from ..release import Footprint, union
 
 
@@ -137,7 +137,7 @@ class SelfTriggeredNetwork:
         def fetched(reports: dict[int, wire.Report]) -> None:
             for i, rep in reports.items():
                 what = f"its Fetch at t = {t} ns"
-                match_sent(i, (MessageRecord.from_wire(v) for v in rep.messages), sent[i], what)
+                match_sent_wire(i, rep.messages, sent[i], what)
                 if rep.events or rep.telemetry:
                     raise RunError(f"agent {i} reported events or samples in {what}; expected "
                                    f"only the replies it received", agent=i)
