@@ -154,15 +154,26 @@ def _on_time(bar: Progress | None, pace: float | None) -> Callable[[int], None] 
     return lambda t: (pacer(t), bar.update_to(t / NS))
 
 
+#: Allocations between two collections of the youngest generation while a run goes (Python's
+#: default is 700): a run makes and keeps many small objects (records, messages), and each young
+#: collection walks those still alive; cycles are rare and the memory bound stays small.
+GC_YOUNG_THRESHOLD = 50_000
+
+
 @contextmanager
-def _frozen_heap() -> Iterator[None]:
-    """The objects alive before the run (modules, the scenario, sympy's caches) kept out of the
-    cyclic collector's sight while it runs (`gc.freeze`): each full collection would walk them
-    all again, a tenth of a monitored run's CPU; they are handed back to it afterwards."""
+def _collector_for_a_run() -> Iterator[None]:
+    """The cyclic garbage collector tuned for a run, as it was afterwards: the objects alive
+    before it (modules, the scenario, sympy's caches) are kept out of its sight (`gc.freeze`),
+    since each full collection walked them all again, and it looks at young objects every
+    `GC_YOUNG_THRESHOLD` allocations. Together a fifth of a monitored run's CPU; no result
+    depends on when garbage is collected."""
+    thresholds = gc.get_threshold()
     gc.freeze()
+    gc.set_threshold(max(thresholds[0], GC_YOUNG_THRESHOLD), *thresholds[1:])
     try:
         yield
     finally:
+        gc.set_threshold(*thresholds)
         gc.unfreeze()
 
 
@@ -235,7 +246,7 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         swarm.start(configs)
         if options.on_start is not None:
             options.on_start(swarm)
-        with _frozen_heap():
+        with _collector_for_a_run():
             env.run(protocol_for(rule_cls.mode, scenario, adj, links, rule))
         env.finish(wire.Finish(swarm.run_id, horizon_ns).encode())
         books.drain()
