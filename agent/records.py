@@ -420,13 +420,14 @@ def _event_bytes(agent: int, t_ns: Any, cond: Any, n_p: Any, n_e: Any, n_eps: An
     if "clamped" in d:
         out += f',"clamped":{_INT(int(d["clamped"]))}'
     if t_sample_ns >= 0:
-        js_, as_ = [], []
+        neighbours, ages_ns = [], []
         for j, a in ages:
             if type(j) is not int or type(a) is not int:
                 raise _Slow
-            js_.append(_INT(j))
-            as_.append(_INT(a))
-        out += f',"t_sample_ns":{_INT(t_sample_ns)},"neighbours":[{",".join(js_)}],"ages_ns":[{",".join(as_)}]'
+            neighbours.append(_INT(j))
+            ages_ns.append(_INT(a))
+        out += (f',"t_sample_ns":{_INT(t_sample_ns)},"neighbours":[{",".join(neighbours)}],'
+                f'"ages_ns":[{",".join(ages_ns)}]')
     return (out + "}").encode()
 
 
@@ -451,7 +452,8 @@ def event_json(agent: int, v: list) -> bytes:
 def event_record_json(ev: EventRecord) -> bytes:
     """``dumps(ev.to_json())``, formatted directly."""
     try:
-        if type(ev.ages_ns) is not tuple or not all(type(a) is tuple and len(a) == 2 for a in ev.ages_ns):
+        ages = ev.ages_ns
+        if type(ages) is not tuple or not all(type(a) is tuple and len(a) == 2 for a in ages):
             raise _Slow
         return _event_bytes(ev.agent, ev.t_ns, ev.condition, ev.p_norm, ev.e_norm, ev.eps_norm,
                             ev.next_ns, ev.details, ev.t_sample_ns, ev.ages_ns)
