@@ -165,7 +165,7 @@ def _collector_for_a_run() -> Iterator[None]:
     """The cyclic garbage collector tuned for a run, as it was afterwards: the objects alive
     before it (modules, the scenario, sympy's caches) are kept out of its sight (`gc.freeze`),
     since each full collection walked them all again, and it looks at young objects every
-    `GC_YOUNG_THRESHOLD` allocations. Together a fifth of a monitored run's CPU; no result
+    `GC_YOUNG_THRESHOLD` allocations. Together up to a fifth of an ET run's CPU; no result
     depends on when garbage is collected."""
     thresholds = gc.get_threshold()
     gc.freeze()
