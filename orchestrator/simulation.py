@@ -9,12 +9,14 @@ for, to wait for a live viewer and to pace the run: delays outside the model).
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from agent import rules, trace, wire
 from agent.config import AgentConfig
@@ -152,6 +154,29 @@ def _on_time(bar: Progress | None, pace: float | None) -> Callable[[int], None] 
     return lambda t: (pacer(t), bar.update_to(t / NS))
 
 
+#: Allocations between two collections of the youngest generation while a run goes (Python's
+#: default is 700): a run makes and keeps many small objects (records, messages), and each young
+#: collection walks those still alive; cycles are rare and the memory bound stays small.
+GC_YOUNG_THRESHOLD = 50_000
+
+
+@contextmanager
+def _collector_for_a_run() -> Iterator[None]:
+    """The cyclic garbage collector tuned for a run, as it was afterwards: the objects alive
+    before it (modules, the scenario, sympy's caches) are kept out of its sight (`gc.freeze`),
+    since each full collection walked them all again, and it looks at young objects every
+    `GC_YOUNG_THRESHOLD` allocations. Together up to a fifth of an ET run's CPU; no result
+    depends on when garbage is collected."""
+    thresholds = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(max(thresholds[0], GC_YOUNG_THRESHOLD), *thresholds[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*thresholds)
+        gc.unfreeze()
+
+
 def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         options: RunOptions = RunOptions()) -> RunResult:
     """Run ``rule`` ("st", "et", ...) on ``scenario`` with the agents of ``swarm`` (not started
@@ -221,7 +246,8 @@ def run(scenario: Any, design: Any, rule: str, swarm: Swarm,
         swarm.start(configs)
         if options.on_start is not None:
             options.on_start(swarm)
-        env.run(protocol_for(rule_cls.mode, scenario, adj, links, rule))
+        with _collector_for_a_run():
+            env.run(protocol_for(rule_cls.mode, scenario, adj, links, rule))
         env.finish(wire.Finish(swarm.run_id, horizon_ns).encode())
         books.drain()
     except RunDiverged as exc:  # a result, not a failure: the run stops there, its log finished

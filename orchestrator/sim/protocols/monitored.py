@@ -19,7 +19,7 @@ from agent.units import NS
 
 from ..environment import Environment
 from ..events import Checks, Event, Phase
-from ..links import Mailbox, match_sent
+from ..links import Mailbox, match_sent_wire
 from ..release import Footprint
 
 
@@ -59,8 +59,8 @@ class Monitored:
 
             def checked(reports: dict[int, wire.Report]) -> None:
                 for i, rep in reports.items():
-                    got = (MessageRecord.from_wire(v) for v in rep.messages)
-                    env.record_report(i, rep, match_sent(i, got, sent[i], f"the window [{t0}, {t1}) ns"))
+                    env.record_report(i, rep, match_sent_wire(i, rep.messages, sent[i],
+                                                              f"the window [{t0}, {t1}) ns"))
         if t1 < env.horizon_ns:
             env.schedule(t1, Checks(0, self._end(env, t1)))
         env.command(cmds, what, checked, self.everyone)
@@ -72,14 +72,16 @@ class Monitored:
         first = -(-t0 // period) * period
         use: dict[int, list[int]] = {i: [] for i in agents}
         sent: dict[int, list[MessageRecord]] = {i: [] for i in agents}
+        send_all, run, n = env.links.send_all, env.run_id, self.n
+        post, newest = self.mailbox.post_all, self.mailbox.newest_all
+        kind = KIND_PUBLICATION
         for t in range(first, min(t1, env.horizon_ns), period):
             for j in agents:
-                nbytes = wire.estimate_size(env.run_id, t, j, self.n)
-                for i in adj[j]:
-                    m = env.links.send(t, j, i, KIND_PUBLICATION, nbytes)
-                    sent[j].append(m)
-                    self.mailbox.post(m)
+                nbytes = wire.estimate_size(run, t, j, n)
+                ms = send_all(t, j, adj[j], kind, nbytes)
+                sent[j] += ms
+                post(ms)
             for i in agents:
-                use[i].extend(self.mailbox.newest(i, j, t) for j in adj[i])
-        cmds = {i: wire.NetWindow(env.run_id, t0, t1, use[i]).encode() for i in agents}
+                use[i] += newest(i, adj[i], t)
+        cmds = {i: wire.NetWindow(run, t0, t1, use[i]).encode() for i in agents}
         return cmds, sent
