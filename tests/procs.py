@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
 from pathlib import Path
 
 from orchestrator.bench.netns import alive  # noqa: F401  (the one definition, used by the tests)
@@ -32,3 +34,16 @@ def load_factor() -> float:
     except OSError:
         return 1.0
     return max(1.0, load / (os.cpu_count() or 1))
+
+
+def sigint_default() -> None:
+    """A ``preexec_fn``: the child starts with SIGINT at its default disposition. A process
+    started as a background job of a non-interactive shell inherits SIGINT ignored, and Python
+    then installs no KeyboardInterrupt handler, so a child that a test interrupts would run on
+    to its end; restoring the default here makes SIGINT reach it however pytest was started."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def popen(cmd: list[str], **kwargs) -> subprocess.Popen:
+    """`subprocess.Popen` of a child that a test may interrupt (SIGINT at its default)."""
+    return subprocess.Popen(cmd, preexec_fn=sigint_default, **kwargs)

@@ -20,7 +20,7 @@ from orchestrator.errors import RunError
 from orchestrator.simulation import RunOptions, ZenohOptions
 from orchestrator.swarm import zenoh as zenoh_swarm
 
-from procs import alive, children
+from procs import alive, children, popen
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The horizon of the short runs compared with an in-process run: ST has 996 events by 5 ms (the
@@ -140,7 +140,7 @@ def test_agent_killed_or_hung_fails_the_run_naming_it(paper, tmp_path, sig) -> N
 
 
 def _start_cli(tmp_path: Path) -> subprocess.Popen:
-    return subprocess.Popen(
+    return popen(
         [sys.executable, "-m", "orchestrator", "run", "--rule", "st", "--out", str(tmp_path),
          "--no-progress"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

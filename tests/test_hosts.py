@@ -29,7 +29,7 @@ from orchestrator.bench import hosts as hostbench, netns
 from orchestrator.errors import ScenarioError
 from orchestrator.simulation import RunOptions
 
-from procs import alive, children, load_factor
+from procs import alive, children, load_factor, popen
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The paper scenario's horizon for the runs compared with an in-process run (1224 ST events).
@@ -353,7 +353,7 @@ def test_with_authentication_a_client_without_credentials_is_refused(net, refere
     h1, h2, h3 = net.hosts
     procs: list[subprocess.Popen] = []
     try:
-        router = subprocess.Popen([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint,
+        router = popen([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint,
                                    "--credentials", str(users)], cwd=ROOT, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
         procs.append(router)
@@ -461,7 +461,7 @@ def test_a_host_command_stopped_leaves_nothing(local_router, tmp_path, sig, code
     command exits 130 / 143 once they are gone. Killed outright (SIGKILL), it cannot pass anything
     on, but its launcher sees its input close and exits, and the kernel stops the agents then."""
     endpoint, _ = local_router
-    host = subprocess.Popen([sys.executable, *host_args(endpoint, "stoptest", "2,5,7")], cwd=ROOT,
+    host = popen([sys.executable, *host_args(endpoint, "stoptest", "2,5,7")], cwd=ROOT,
                             stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         wait_until(lambda: len(agents_of(host.pid)) == 3, 60, "the host's agents")

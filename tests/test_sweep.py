@@ -138,8 +138,9 @@ def test_parallel_sweep_stops_its_runs_on_sigint(tmp_path) -> None:
     import time
 
     from orchestrator import log as logread
+    from procs import popen
 
-    p = subprocess.Popen([sys.executable, "-m", "orchestrator", "sweep", "--rules", "st,et", "--seeds", "0-3",
+    p = popen([sys.executable, "-m", "orchestrator", "sweep", "--rules", "st,et", "--seeds", "0-3",
                           "--horizon", "1.0", "--out", str(tmp_path), "--no-progress", "--jobs", "2"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60

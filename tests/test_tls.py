@@ -26,6 +26,7 @@ from agent import credentials, tls
 from orchestrator import log as logread
 from orchestrator.certs import make_pki
 
+from procs import popen
 from test_hosts import (ROOT, finish, host_args, net, orchestrator_cmd, raw_messages,  # noqa: F401
                         reference, secret_file, typed)
 
@@ -89,7 +90,7 @@ def test_a_tls_router_refuses_another_ca_then_runs_the_in_process_log(net, refer
     h1, h2, h3 = net.hosts
     procs: list[subprocess.Popen] = []
     try:
-        router = subprocess.Popen(router_cmd(endpoint, good), cwd=ROOT, stdout=subprocess.PIPE,
+        router = popen(router_cmd(endpoint, good), cwd=ROOT, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
         procs.append(router)
         intruder = net.start(h3, host_args(endpoint, run_id, "3", "--certs", str(other),
@@ -144,7 +145,7 @@ def test_a_tls_only_router_refuses_plain_tcp_clients(net, tmp_path) -> None:
     h3 = net.hosts[2]
     procs: list[subprocess.Popen] = []
     try:
-        router = subprocess.Popen(router_cmd(f"tls/{net.router_ip}:{PORT}", good), cwd=ROOT,
+        router = popen(router_cmd(f"tls/{net.router_ip}:{PORT}", good), cwd=ROOT,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs.append(router)
         plain = net.start(h3, host_args(tcp, "plainrun", "1"), tmp_path / "plain.log")
