@@ -47,3 +47,30 @@ def sigint_default() -> None:
 def popen(cmd: list[str], **kwargs) -> subprocess.Popen:
     """`subprocess.Popen` of a child that a test may interrupt (SIGINT at its default)."""
     return subprocess.Popen(cmd, preexec_fn=sigint_default, **kwargs)
+
+
+def listening(port: int) -> bool:
+    """Whether a TCP socket of this network namespace listens on ``port`` (any address)."""
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            with open(table) as f:
+                rows = [ln.split() for ln in f.readlines()[1:]]
+        except OSError:
+            continue
+        if any(len(r) > 3 and r[3] == "0A" and int(r[1].rsplit(":", 1)[1], 16) == port for r in rows):
+            return True
+    return False
+
+
+def wait_listening(port: int, proc: subprocess.Popen, limit: float = 60.0) -> None:
+    """Until something listens on ``port``; fails if ``proc`` (the one to listen) exits first or
+    nothing listens within ``limit`` seconds (a safety net: it takes a fraction of a second)."""
+    import time
+
+    deadline = time.monotonic() + limit
+    while not listening(port):
+        if proc.poll() is not None:
+            raise AssertionError(f"{proc.args[:6]} exited with {proc.returncode} before listening")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"nothing listens on port {port} after {limit} s")
+        time.sleep(0.02)

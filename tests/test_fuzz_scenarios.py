@@ -1216,8 +1216,10 @@ def test_session_with_a_leftover_agent_fails_and_the_agent_is_killed(tmp_path):
         "    print('LEAKED', p.pid)\n"
         "def test_clean():\n"
         "    pass\n")
+    # no plugin but the conftest: the sessions need none, and hypothesis alone takes 1.4 s of
+    # CPU to import in each
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent),
-           "FORMATION_COSIM_LEFTOVER_GRACE": "0.3"}
+           "FORMATION_COSIM_LEFTOVER_GRACE": "0.3", "PYTEST_DISABLE_PLUGIN_AUTOLOAD": "1"}
     base_cmd = [sys.executable, "-m", "pytest", "-q", "-s", "-p", "conftest", "-p", "no:cacheprovider",
                 "--rootdir", str(tmp_path), str(tmp_path / "test_leak.py")]
     clean = subprocess.run(base_cmd + ["-k", "clean"], capture_output=True, text=True, env=env,

@@ -26,7 +26,7 @@ from agent import credentials, tls
 from orchestrator import log as logread
 from orchestrator.certs import make_pki
 
-from procs import popen
+from procs import popen, wait_listening
 from test_hosts import (ROOT, finish, host_args, net, orchestrator_cmd, raw_messages,  # noqa: F401
                         reference, secret_file, typed)
 
@@ -39,6 +39,33 @@ def pki(tmp_path: Path, *hosts: str) -> tuple[Path, Path]:
     make_pki(good, ["router", "host1", "host2", "host3", "orchestrator"], hosts=list(hosts))
     make_pki(other, ["host3"], hosts=list(hosts))
     return good, other
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory) -> tuple[Path, Path]:
+    """`pki` without hosts, made once for the module (keys take a while to generate)."""
+    return pki(tmp_path_factory.mktemp("pristine"))
+
+
+@pytest.fixture
+def loopback_pki(pristine, tmp_path) -> tuple[Path, Path]:
+    """A copy of `pristine` in the test's own directory (modes kept), for the test to spoil."""
+    return tuple(Path(shutil.copytree(d, tmp_path / d.name)) for d in pristine)
+
+
+def cli(capsys, argv: list[str]) -> tuple[int, str]:
+    """``python -m orchestrator ARGV`` run in this process (`cli.main`, what ``__main__`` calls,
+    without a second interpreter's start-up): its exit status and stderr. What the command puts
+    in the environment for the processes it would start is taken back."""
+    from orchestrator import cli as command_line
+
+    saved = dict(os.environ)
+    try:
+        code = command_line.main(argv)
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    return code, capsys.readouterr().err
 
 
 def router_cmd(endpoint: str, certs: Path, *extra: str) -> list[str]:
@@ -93,13 +120,16 @@ def test_a_tls_router_refuses_another_ca_then_runs_the_in_process_log(net, refer
         router = popen(router_cmd(endpoint, good), cwd=ROOT, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
         procs.append(router)
+        wait_listening(PORT, router)
+        # the three refusals at once (each its own process: their start-ups overlap)
         intruder = net.start(h3, host_args(endpoint, run_id, "3", "--certs", str(other),
                                            "--cert-name", "host3"), tmp_path / "h3.log")
         procs.append(intruder)
+        clients = [net.start(h3, ["-c", CLIENT, endpoint, str(d), name], tmp_path / f"c{k}.log")
+                   for k, (d, name) in enumerate(((mixed, "host3"), ("-", "-")))]
+        procs += clients
         assert finish(intruder, 40) == 1, (tmp_path / "h3.log").read_text()
-        for k, (d, name) in enumerate(((mixed, "host3"), ("-", "-"))):
-            c = net.start(h3, ["-c", CLIENT, endpoint, str(d), name], tmp_path / f"c{k}.log")
-            procs.append(c)
+        for k, c in enumerate(clients):
             assert finish(c, 30) == 0, (tmp_path / f"c{k}.log").read_text()
         assert router.poll() is None                       # refusals leave the router running
         hosts_ = [net.start(h, host_args(endpoint, run_id, ids, "--certs", str(good), "--cert-name", name),
@@ -148,11 +178,11 @@ def test_a_tls_only_router_refuses_plain_tcp_clients(net, tmp_path) -> None:
         router = popen(router_cmd(f"tls/{net.router_ip}:{PORT}", good), cwd=ROOT,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs.append(router)
+        wait_listening(PORT, router)
         plain = net.start(h3, host_args(tcp, "plainrun", "1"), tmp_path / "plain.log")
-        procs.append(plain)
-        assert finish(plain, 40) == 1           # it waited for the router to listen
         client = net.start(h3, ["-c", CLIENT, tcp, "-", "-"], tmp_path / "client.log")
-        procs.append(client)
+        procs += [plain, client]                # both at once: their start-ups overlap
+        assert finish(plain, 40) == 1
         assert finish(client, 30) == 0, (tmp_path / "client.log").read_text()
         assert router.poll() is None
     finally:
@@ -199,7 +229,7 @@ def test_apply_writes_zenoh_1x_tls_keys(tmp_path) -> None:
         tls.from_env({tls.ENV_CERTS: str(d), tls.ENV_CERT_NAME: "nobody"})
 
 
-def test_tls_and_user_password_at_once(tmp_path, monkeypatch) -> None:
+def test_tls_and_user_password_at_once(pristine, tmp_path, monkeypatch) -> None:
     """A router with both certificates and a user dictionary (loopback) admits a client only with
     a certificate of its CA and a valid user and password; each alone is refused, and with the
     certificate but no password the reason given is the credentials'."""
@@ -210,7 +240,7 @@ def test_tls_and_user_password_at_once(tmp_path, monkeypatch) -> None:
     from orchestrator.launcher import free_port
     from orchestrator.router import Router
 
-    good, other = pki(tmp_path)
+    good, other = pristine                   # read only
     users = secret_file(tmp_path / "users", "alice:right\n")
     endpoint = f"tls/127.0.0.1:{free_port()}"
     for k in (credentials.ENV_USER, credentials.ENV_PASSWORD, tls.ENV_CERTS, tls.ENV_CERT_NAME):
@@ -265,11 +295,12 @@ def _expired(d: Path, name: str) -> None:
 
 @pytest.mark.parametrize("case", ["missing", "expired", "other-ca", "readable-key", "other-key"])
 @pytest.mark.parametrize("command", ["host", "run", "router"])
-def test_an_unusable_certificate_directory_is_one_line_exit_2(tmp_path, case, command) -> None:
+def test_an_unusable_certificate_directory_is_one_line_exit_2(loopback_pki, capsys, case, command) -> None:
     """``--certs DIR`` naming a directory whose certificate is missing, expired, of another CA,
     whose key others may read or is another certificate's: one line naming the file and what was expected, exit 2, before
-    anything connects or listens."""
-    good, other = pki(tmp_path)
+    anything connects or listens. (In this process: tests/test_hosts.py runs the commands' exit 2
+    as processes.)"""
+    good, other = loopback_pki
     name = {"host": "host1", "run": "orchestrator", "router": "router"}[command]
     if case == "missing":
         (good / f"{name}.pem").unlink()
@@ -291,11 +322,10 @@ def test_an_unusable_certificate_directory_is_one_line_exit_2(tmp_path, case, co
     argv = {"host": ["host", "--connect", endpoint, "--run", "x", "--agents", "1", "--cert-name", name],
             "run": ["run", "--rule", "st", "--launch", "none", "--listen", endpoint],
             "router": ["router", "--listen", endpoint]}[command]
-    r = subprocess.run([sys.executable, "-m", "orchestrator", *argv, "--certs", str(good)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2, r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert r.stderr.startswith("error: --certs: ") and want in r.stderr, r.stderr
+    code, err = cli(capsys, [*argv, "--certs", str(good)])
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert err.startswith("error: --certs: ") and want in err, err
 
 
 @pytest.mark.parametrize("argv, want", [
@@ -311,21 +341,20 @@ def test_an_unusable_certificate_directory_is_one_line_exit_2(tmp_path, case, co
     (["router", "--certs", "{pki}"], "--listen = tcp/127.0.0.1:7447: expected tls/ endpoints only"),
     (["router", "--listen", "tls/127.0.0.1:9"], "a TLS endpoint needs the router's certificate"),
 ])
-def test_tls_flags_and_endpoints_must_agree(tmp_path, argv, want) -> None:
-    good, _ = pki(tmp_path)
-    r = subprocess.run([sys.executable, "-m", "orchestrator", *[a.format(pki=good) for a in argv]],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2, r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and want in r.stderr, r.stderr
+def test_tls_flags_and_endpoints_must_agree(pristine, capsys, argv, want) -> None:
+    good, _ = pristine                       # read only
+    code, err = cli(capsys, [a.format(pki=good) for a in argv])
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and want in err, err
 
 
-def test_run_connect_refused_names_the_certificate(tmp_path) -> None:
+def test_run_connect_refused_names_the_certificate(loopback_pki, tmp_path) -> None:
     """``run --connect tls/...`` with another CA's certificates: exit 1, one line naming the
     router's certificate as not of that CA (the TLS router in this process, on the loopback)."""
     from orchestrator.launcher import free_port
     from orchestrator.router import Router
 
-    good, other = pki(tmp_path)
+    good, other = loopback_pki
     make_pki(other, ["orchestrator"])
     endpoint = f"tls/127.0.0.1:{free_port()}"
     env = {k: v for k, v in os.environ.items() if k not in (tls.ENV_CERTS, tls.ENV_CERT_NAME)}
