@@ -145,25 +145,46 @@ def _start_cli(tmp_path: Path) -> subprocess.Popen:
          "--no-progress"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_agents(proc: subprocess.Popen, n: int = 8, limit: float = 60.0) -> list[int]:
-    """The agents (and their launcher) of a CLI run, once the run is under way."""
+def _wait_agents(proc: subprocess.Popen, n: int = 8, limit: float = 60.0) -> None:
+    """Until the agents (and their launcher) of a CLI run are up."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < limit:
-        kids = descendants(proc.pid)
-        if len(kids) >= n + 1:
-            time.sleep(1.0)  # into the run: hundreds of events
-            return descendants(proc.pid)
+        if len(descendants(proc.pid)) >= n + 1:
+            return
         if proc.poll() is not None:
             raise AssertionError(f"the orchestrator exited with {proc.returncode}: {proc.communicate()}")
         time.sleep(0.05)
     raise AssertionError("the agents did not start")
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_interrupted_orchestrator_stops_agents_and_finishes_the_log(tmp_path, sig, code) -> None:
-    proc = _start_cli(tmp_path)
+@pytest.fixture(scope="module")
+def cli_runs(tmp_path_factory) -> dict[str, tuple[subprocess.Popen, Path]]:
+    """Three `run` commands (the paper's 8 agents over Zenoh, its whole horizon: a minute of wall
+    time and more), by the name of the signal a test below stops one with: each with its --out.
+    Started at once, so that their start-ups overlap; each under way (its agents up, then a
+    second into the run: hundreds of events) before any is stopped."""
+    procs: dict[str, tuple[subprocess.Popen, Path]] = {}
     try:
-        kids = _wait_agents(proc)
+        for name in ("SIGINT", "SIGTERM", "SIGKILL"):
+            out = tmp_path_factory.mktemp(f"cli_{name}")
+            procs[name] = (_start_cli(out), out)
+        for proc, _ in procs.values():
+            _wait_agents(proc)
+        time.sleep(1.0)  # into the run
+        yield procs
+    finally:
+        for proc, _ in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupted_orchestrator_stops_agents_and_finishes_the_log(cli_runs, sig, code) -> None:
+    proc, out = cli_runs[sig.name]
+    try:
+        kids = descendants(proc.pid)
+        assert proc.poll() is None and len(kids) >= 9
         proc.send_signal(sig)
         t0 = time.monotonic()
         _, err = proc.communicate(timeout=120)   # a safety net: idle, it takes under a second
@@ -174,19 +195,20 @@ def test_interrupted_orchestrator_stops_agents_and_finishes_the_log(tmp_path, si
     assert proc.returncode == code, err
     assert "Traceback" not in err
     wait_gone(kids, HEADROOM * CLOSE_S - (time.monotonic() - t0))   # 0.3 s when idle
-    log = tmp_path / "paper_st_seed0.mcap"
+    log = out / "paper_st_seed0.mcap"
     assert logread.has_summary(log)
     assert [r["message"] for r in error_records(log)] == ["interrupted"]
     assert logread.tallies(log)["totals"]["triggers"] > 0
     assert logread.metadata(log)["run_info"]["completed"] is False
 
 
-def test_agents_exit_on_their_own_when_the_orchestrator_is_killed(tmp_path) -> None:
+def test_agents_exit_on_their_own_when_the_orchestrator_is_killed(cli_runs) -> None:
     from agent.process import ROUTER_CHECK_S
 
-    proc = _start_cli(tmp_path)
+    proc, _ = cli_runs["SIGKILL"]
     try:
-        kids = _wait_agents(proc)
+        kids = descendants(proc.pid)
+        assert proc.poll() is None
     finally:
         proc.kill()
         proc.communicate(timeout=30)

@@ -444,9 +444,10 @@ def test_killing_the_agent_launcher_fails_the_run_with_one_line(tmp_path) -> Non
     assert logread.has_summary(log) and logread.metadata(log)["run_info"]["completed"] is False
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def local_router():
-    """A router on a free port of 127.0.0.1 (this process), as `python -m orchestrator router`."""
+    """A router on a free port of 127.0.0.1 (this process), as `python -m orchestrator router`;
+    one for the module (each test's keys are its own)."""
     from orchestrator.launcher import free_port
     from orchestrator.router import Router
 
@@ -455,18 +456,42 @@ def local_router():
         yield endpoint, r
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -9)])
-def test_a_host_command_stopped_leaves_nothing(local_router, tmp_path, sig, code) -> None:
+STOPS = [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -9)]
+
+
+@pytest.fixture(scope="module")
+def waiting_hosts(local_router):
+    """A host command of agents 2, 5, 7 for each signal of `STOPS` (by its name), each of a run
+    of its own that never starts: started at once, so that their start-ups overlap, and each
+    with its agents up, connected and waiting for their orchestrator before any is stopped."""
+    endpoint, _ = local_router
+    hosts_: dict[str, subprocess.Popen] = {}
+    try:
+        for sig, _ in STOPS:
+            hosts_[sig.name] = popen(
+                [sys.executable, *host_args(endpoint, f"stop{int(sig)}", "2,5,7", "--start-timeout", "300")],
+                cwd=ROOT, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        for host in hosts_.values():
+            wait_until(lambda: len(agents_of(host.pid)) == 3, 60, "the host's agents")
+        time.sleep(0.5)                            # connected, waiting for their orchestrator
+        yield hosts_
+    finally:
+        for host in hosts_.values():
+            if host.poll() is None:
+                host.kill()
+            host.communicate()
+
+
+@pytest.mark.parametrize("sig, code", STOPS)
+def test_a_host_command_stopped_leaves_nothing(waiting_hosts, sig, code) -> None:
     """SIGINT and SIGTERM reach the host's agents (as SIGTERM: each closes its session); the
     command exits 130 / 143 once they are gone. Killed outright (SIGKILL), it cannot pass anything
     on, but its launcher sees its input close and exits, and the kernel stops the agents then."""
-    endpoint, _ = local_router
-    host = popen([sys.executable, *host_args(endpoint, "stoptest", "2,5,7")], cwd=ROOT,
-                            stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    host = waiting_hosts[sig.name]
     try:
-        wait_until(lambda: len(agents_of(host.pid)) == 3, 60, "the host's agents")
+        assert host.poll() is None, host.communicate()
+        assert len(agents_of(host.pid)) == 3
         procs = [*children(host.pid), *agents_of(host.pid)]
-        time.sleep(0.5)                            # connected, waiting for their orchestrator
         host.send_signal(sig)
         _, err = host.communicate(timeout=20)
     finally:
