@@ -233,12 +233,15 @@ def test_connect_to_nothing_fails_at_once(tmp_path) -> None:
     assert took < 10.0, took
 
 
-def test_a_busy_port_is_avoided(paper, reference, tmp_path, monkeypatch) -> None:
+def test_a_busy_port_is_avoided(paper, tmp_path, monkeypatch) -> None:
     """The first free port the swarm is handed is taken by the time it binds: it takes another,
-    and the run records what the in-process run records."""
+    and the run records what the in-process run records. (ET over 5 ms, 5 checks of every agent:
+    the port is chosen before the run starts, so a longer run would show nothing more.)"""
     import socket
 
     sc, dz = paper
+    sc = sc.with_overrides(horizon=0.005)
+    ref = run(sc, dz, "et", "inprocess", tmp_path / "inprocess.mcap").path
     busy = socket.socket()
     busy.bind(("127.0.0.1", 0))
     busy.listen()
@@ -253,14 +256,15 @@ def test_a_busy_port_is_avoided(paper, reference, tmp_path, monkeypatch) -> None
     monkeypatch.setattr(zenoh_swarm, "free_port", free_port)
     seen: dict[str, str] = {}
     try:
-        res = run(sc.with_overrides(horizon=SHORT["et"]), dz, "et", "zenoh", tmp_path / "p.mcap",
+        res = run(sc, dz, "et", "zenoh", tmp_path / "p.mcap",
                   on_start=lambda sw: seen.update(endpoint=sw.endpoint))
     finally:
         busy.close()
     assert handed[0] == busy_port and len(handed) == 2
     assert seen["endpoint"] == f"tcp/127.0.0.1:{handed[1]}"
     assert logread.has_summary(res.path)
-    assert raw_messages(res.path) == raw_messages(reference["et"])
+    assert len(raw_messages(ref)) > 1000
+    assert raw_messages(res.path) == raw_messages(ref)
 
 
 @pytest.mark.parametrize("rule", ["et", "st"])
