@@ -20,7 +20,9 @@ from orchestrator import cli, plot, replay, simulation
 from orchestrator.log import (PROFILE, SCHEMAS, Recorder, has_summary, iter_records, metadata, open_log,
                               scan_tallies, tallies)
 
-HORIZON = 0.1
+#: The runs' horizon: every kind of record, hundreds of ST events and 50 ET checks (the tools'
+#: behaviour does not depend on the length; the checks of every record take it in proportion).
+HORIZON = 0.05
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -147,15 +149,19 @@ def test_count_without_summary_scans_with_a_warning(runs, capsys, tmp_path):
     assert t["agents"] == list(res.agents)
 
 
-def test_count_of_a_recorder_never_finished(tmp_path, capsys):
-    """A Recorder closed without finish(): the chunks written so far are counted by a scan."""
+def test_count_of_a_recorder_never_finished(tmp_path, capsys, monkeypatch):
+    """A Recorder closed without finish(): the chunks written so far are counted by a scan.
+    (Chunks of 64 KiB instead of 1 MiB: the same few chunks of a tenth of the records.)"""
+    from orchestrator.log import writer
+
+    monkeypatch.setattr(writer, "CHUNK_SIZE", 64 * 1024)
     path = tmp_path / "unfinished.mcap"
     rec = Recorder(path, 2, {"run": {"rule": "st", "conditions": ["55", "58"]}})
-    for k in range(60_000):  # enough for a few chunks of 1 MiB to reach the file
+    for k in range(6_000):  # enough for a few chunks to reach the file
         rec.message(MessageRecord(k * 1000, 1 + k % 2, 2 - k % 2, "query", 15))
     rec._f.close()  # the process died: no finish, no summary, the last chunk lost
     n = sum(1 for _ in iter_records(path))
-    assert 0 < n < 60_000
+    assert 0 < n < 6_000
     rc, out, err = _main(capsys, "count", path, "--json")
     assert rc == 0 and "no summary" in err
     assert json.loads(out)["totals"]["messages"] == n
