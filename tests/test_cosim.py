@@ -76,16 +76,24 @@ def test_zenoh_and_inprocess_give_identical_records(runs, short, rule: str) -> N
     assert raw_messages(a.path) == raw_messages(b.path)
 
 
+#: The horizons of the determinism test's own runs: the observer transient under way, hundreds
+#: of ST events (746 in 2 ms), 10 ET checks of every agent (a run repeated gives the same log
+#: however long it is; three short runs cost less than two of `SHORT`).
+SEEDED = {"st": 0.002, "et": 0.01}
+
+
 @pytest.mark.parametrize("rule", RULES)
-def test_same_seed_gives_the_same_log_content_and_another_seed_does_not(runs, short, tmp_path,
+def test_same_seed_gives_the_same_log_content_and_another_seed_does_not(short, tmp_path,
                                                                         rule: str) -> None:
     sc, dz = short
-    first = raw_messages(runs[rule, "inprocess"].path)
+    sc = sc.with_overrides(horizon=SEEDED[rule])
+    first = run(sc, dz, rule, "inprocess", tmp_path / "first.mcap")
     again = run(sc, dz, rule, "inprocess", tmp_path / "again.mcap")
-    assert raw_messages(again.path) == first
-    assert again.tallies == runs[rule, "inprocess"].tallies
+    assert raw_messages(again.path) == raw_messages(first.path)
+    assert again.tallies == first.tallies
+    assert first.total_triggers > (500 if rule == "st" else 40)
     other = run(sc.with_overrides(seed=1), dz, rule, "inprocess", tmp_path / "seed1.mcap")
-    assert raw_messages(other.path) != first     # the comparison above can tell runs apart
+    assert raw_messages(other.path) != raw_messages(first.path)   # the comparison can tell runs apart
 
 
 # ---------------------------------------------------------------------- what the messages are
