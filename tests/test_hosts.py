@@ -32,8 +32,10 @@ from orchestrator.simulation import RunOptions
 from procs import alive, children, load_factor, popen
 
 ROOT = Path(__file__).resolve().parent.parent
-#: The paper scenario's horizon for the runs compared with an in-process run (1224 ST events).
-HORIZON = 0.02
+#: The paper scenario's horizon for the runs compared with an in-process run: 996 ST events, the
+#: observer transient with its rounds of agents sampling together (the identity with the
+#: in-process run does not depend on the length; most of the events of 20 ms are in these 5 ms).
+HORIZON = 0.005
 #: Zenoh's link lease of broker_config/*.json5: a host cut off is noticed this long after it
 #: last sent anything (its keep-alives go every lease / 4).
 LEASE_S = 3.0
