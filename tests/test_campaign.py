@@ -16,7 +16,9 @@ from orchestrator.sweep import campaign as cp
 from orchestrator.sweep.execute import LocalPool, run_cell
 from orchestrator.sweep.executor import Outcome
 
-RULES, SEEDS, H = ["st", "et"], [0, 1], 0.02   # four short cells of the paper scenario
+#: Four short cells of the paper scenario (what a campaign keeps and resumes does not depend on
+#: how long its runs are: 5 ms have hundreds of ST events and 5 ET checks of every agent).
+RULES, SEEDS, H = ["st", "et"], [0, 1], 0.005
 
 
 def strip(row) -> dict:
