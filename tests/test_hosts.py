@@ -312,23 +312,21 @@ def test_a_hosts_agents_killed_fail_the_run_at_once(net, tmp_path) -> None:
     h1, h2 = net.hosts[:2]
     hosts_ = [net.start(h1, host_args(endpoint, run_id, "1-4"), tmp_path / "h1.log"),
               net.start(h2, host_args(endpoint, run_id, "5-8"), tmp_path / "h2.log")]
-    orch = subprocess.Popen(orchestrator_cmd(tmp_path, run_id, "--listen", endpoint, horizon=1.5),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    orch = Watched(orchestrator_cmd(tmp_path, run_id, "--listen", endpoint, horizon=1.5))
     try:
-        wait_until(lambda: len(agents_of(hosts_[1].pid)) >= 4, 60, "host 2's agents")
-        time.sleep(2.0)              # the agents connect, Init, then a few hundred events
+        orch.wait_for("agents connected; running", 60)
+        time.sleep(1.0)              # Init, then a few hundred events
         victims = agents_of(hosts_[1].pid)
         assert len(victims) == 4
         t0 = time.monotonic()
         for pid in victims:
             os.kill(pid, signal.SIGKILL)
-        _, err = orch.communicate(timeout=30)
+        code = orch.wait(30)
         took = time.monotonic() - t0
     finally:
-        if orch.poll() is None:
-            orch.kill()
-            orch.communicate()
-    assert orch.returncode == 1, err
+        orch.stop()
+    err = orch.text()
+    assert code == 1, err
     lines = [ln for ln in err.strip().splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and "agents 5, 6, 7, 8 of host" in lines[0], err
     assert "Traceback" not in err
