@@ -217,19 +217,21 @@ def test_agents_exit_on_their_own_when_the_orchestrator_is_killed(cli_runs) -> N
     wait_gone(kids, HEADROOM * 2 * ROUTER_CHECK_S)
 
 
-def test_connect_to_nothing_fails_at_once(tmp_path) -> None:
-    """No router at the endpoint: exit 1 with one line at once (0.9 s when idle, Python's start
-    included), not after the 60 s start-up timeout."""
+def test_connect_to_nothing_fails_at_once(tmp_path, capsys) -> None:
+    """No router at the endpoint: exit 1 with one line at once, not after the 60 s start-up
+    timeout (the command's `cli.main` in this process: an interpreter's start adds nothing to
+    what is tested)."""
+    from orchestrator.cli import main
+
     port = zenoh_swarm.free_port()   # nothing listens there
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "orchestrator", "run", "--rule", "st", "--horizon", "0.01",
-                        "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path), "--no-progress",
-                        "--start-timeout", "60"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    code = main(["run", "--rule", "st", "--horizon", "0.01", "--connect", f"tcp/127.0.0.1:{port}",
+                 "--out", str(tmp_path), "--no-progress", "--start-timeout", "60"])
     took = time.monotonic() - t0
-    assert r.returncode == 1
-    assert f"tcp/127.0.0.1:{port}" in r.stderr and "cannot connect" in r.stderr
-    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert f"tcp/127.0.0.1:{port}" in err and "cannot connect" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert took < 10.0, took
 
 

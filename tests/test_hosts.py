@@ -594,13 +594,17 @@ def test_host_and_router_options_are_checked() -> None:
         hosts.check_run_id("a/b")
 
 
-def test_a_router_on_a_busy_port_fails_with_one_line(local_router) -> None:
+def test_a_router_on_a_busy_port_fails_with_one_line(local_router, capsys) -> None:
+    """(The command's `cli.main` in this process: an interpreter's start adds nothing to what is
+    tested; the exit codes of the commands as processes are tested above.)"""
+    from orchestrator.cli import main
+
     endpoint, _ = local_router                    # taken by the fixture's router
-    r = subprocess.run([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 1, r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert f"cannot open the Zenoh router on {endpoint}" in r.stderr
+    code = main(["router", "--listen", endpoint])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert f"cannot open the Zenoh router on {endpoint}" in err
 
 
 def test_a_querier_is_waited_for_until_it_has_a_route(local_router) -> None:
