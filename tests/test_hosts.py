@@ -32,10 +32,11 @@ from orchestrator.simulation import RunOptions
 from procs import alive, children, load_factor, popen
 
 ROOT = Path(__file__).resolve().parent.parent
-#: The paper scenario's horizon for the runs compared with an in-process run: 996 ST events, the
-#: observer transient with its rounds of agents sampling together (the identity with the
-#: in-process run does not depend on the length; most of the events of 20 ms are in these 5 ms).
-HORIZON = 0.005
+#: The paper scenario's horizon for the runs compared with an in-process run: 746 ST events and
+#: 3244 messages, the observer transient with its rounds of agents sampling together (the
+#: identity with the in-process run does not depend on the length; over Zenoh each event costs
+#: about 6 ms of CPU, the agents' and the orchestrator's).
+HORIZON = 0.002
 #: Zenoh's link lease of broker_config/*.json5: a host cut off is noticed this long after it
 #: last sent anything (its keep-alives go every lease / 4).
 LEASE_S = 3.0
