@@ -23,9 +23,10 @@ from orchestrator.swarm import zenoh as zenoh_swarm
 from procs import alive, children, popen
 
 ROOT = Path(__file__).resolve().parent.parent
-#: The horizon of the short runs compared with an in-process run: ST has 996 events by 5 ms (the
-#: observer transient), ET 500 checks by 50 ms (5 windows; agents busy for a second over Zenoh).
-SHORT = {"st": 0.005, "et": 0.05}
+#: The horizon of the short runs compared with an in-process run: ST has 746 events by 2 ms (the
+#: observer transient; about 6 ms of CPU each over Zenoh), ET 500 checks by 50 ms (5 windows;
+#: agents busy for a second over Zenoh).
+SHORT = {"st": 0.002, "et": 0.05}
 
 
 def run(sc, dz, rule: str, transport: str, path: Path, on_start=None, **zenoh) -> simulation.RunResult:
