@@ -1,8 +1,8 @@
 """The paper scenario as a swarm: Zenoh agent processes against in-process agents, both rules.
 
-Identity and determinism need only a short horizon (`SHORT`: hundreds of ST events, hundreds of
-ET checks, the observer transient under way): one run per (rule, transport), shared by the tests
-below. Convergence is checked once, in-process, over the paper's whole horizon, against the
+Identity and determinism need only a short horizon (`SHORT`, `SHORT_ST`: hundreds of ST events,
+hundreds of ET checks, the observer transient under way): one run per (rule, transport), shared
+by the tests below. Convergence is checked once, in-process, over the paper's whole horizon, against the
 counts and figures of the README's sample output.
 """
 
@@ -23,6 +23,10 @@ from orchestrator import log as logread, simulation
 from orchestrator.cli import main as cli_main
 
 SHORT = 0.05
+#: ST's runs of the identity tests are shorter: 996 events and 4290 messages by 5 ms, the observer
+#: transient with its rounds of agents sampling together (over Zenoh each event costs about 6 ms
+#: of CPU, and the events after these 5 ms come at a slower pace of the same kind).
+SHORT_ST = 0.005
 RULES = ("st", "et")
 
 
@@ -41,7 +45,9 @@ def short(paper):
 def runs(short, tmp_path_factory) -> dict[tuple[str, str], simulation.RunResult]:
     sc, dz = short
     out = tmp_path_factory.mktemp("cosim")
-    return {(rule, transport): run(sc, dz, rule, transport, out / f"{rule}_{transport}.mcap")
+    horizon = {"st": SHORT_ST, "et": SHORT}
+    return {(rule, transport): run(sc.with_overrides(horizon=horizon[rule]), dz, rule, transport,
+                                   out / f"{rule}_{transport}.mcap")
             for rule in RULES for transport in ("inprocess", "zenoh")}
 
 
@@ -69,7 +75,7 @@ def test_zenoh_and_inprocess_give_identical_records(runs, short, rule: str) -> N
     # same instants to the nanosecond, agents, conditions, norms, scheduled instants, details
     assert ev_a == ev_b
     ms_a, ms_b = typed(a.path, sc.n_agents, "message"), typed(b.path, sc.n_agents, "message")
-    assert all(type(m) is MessageRecord for m in ms_a) and len(ms_a) > 5000
+    assert all(type(m) is MessageRecord for m in ms_a) and len(ms_a) > 4000
     assert ms_a == ms_b
     assert a.agents == b.agents and a.settling == b.settling
     # and the whole recorded content: every message, event, state sample and D(t), byte for byte
@@ -179,7 +185,7 @@ def test_log_has_summary_statistics_and_metadata(runs, short) -> None:
     for a in res.agents:
         assert by_topic[f"/agent_{a['id']}/message"] == a["messages"]["sent"]
         assert by_topic[f"/agent_{a['id']}/event"] == a["triggers"]["total"] + 1   # + the t = 0 sample
-    grid = int(round(SHORT / sc.record_period)) + 1
+    grid = int(round(SHORT_ST / sc.record_period)) + 1
     assert by_topic["/formation"] == grid
     assert all(by_topic[f"/agent_{i}/state"] == grid for i in range(1, sc.n_agents + 1))
     meta = logread.metadata(res.path)
@@ -189,7 +195,7 @@ def test_log_has_summary_statistics_and_metadata(runs, short) -> None:
     assert logread.run_rule({"strategy": "et"}) == "et"          # the name in older logs
     assert meta["run_info"]["transport"] == "zenoh" and meta["run_info"]["completed"] is True
     assert meta["run_info"]["run_id"] == res.run_id
-    assert meta["run_info"]["virtual_time_reached_s"] == pytest.approx(SHORT)
+    assert meta["run_info"]["virtual_time_reached_s"] == pytest.approx(SHORT_ST)
     assert np.allclose(meta["design"]["K"], [[2.1879, 0, -0.0947], [0, 2.1818, 0], [-0.0947, 0, 2.1797]],
                        atol=3e-4)
 
