@@ -1,8 +1,8 @@
 """The paper scenario as a swarm: Zenoh agent processes against in-process agents, both rules.
 
-Identity and determinism need only a short horizon (`SHORT`: hundreds of ST events, hundreds of
-ET checks, the observer transient under way): one run per (rule, transport), shared by the tests
-below. Convergence is checked once, in-process, over the paper's whole horizon, against the
+Identity and determinism need only a short horizon (`SHORT`, `SHORT_ST`: hundreds of ST events,
+hundreds of ET checks, the observer transient under way): one run per (rule, transport), shared
+by the tests below. Convergence is checked once, in-process, over the paper's whole horizon, against the
 counts and figures of the README's sample output.
 """
 
@@ -23,6 +23,10 @@ from orchestrator import log as logread, simulation
 from orchestrator.cli import main as cli_main
 
 SHORT = 0.05
+#: ST's runs of the identity tests are shorter: 996 events and 4290 messages by 5 ms, the observer
+#: transient with its rounds of agents sampling together (over Zenoh each event costs about 6 ms
+#: of CPU, and the events after these 5 ms come at a slower pace of the same kind).
+SHORT_ST = 0.005
 RULES = ("st", "et")
 
 
@@ -41,7 +45,9 @@ def short(paper):
 def runs(short, tmp_path_factory) -> dict[tuple[str, str], simulation.RunResult]:
     sc, dz = short
     out = tmp_path_factory.mktemp("cosim")
-    return {(rule, transport): run(sc, dz, rule, transport, out / f"{rule}_{transport}.mcap")
+    horizon = {"st": SHORT_ST, "et": SHORT}
+    return {(rule, transport): run(sc.with_overrides(horizon=horizon[rule]), dz, rule, transport,
+                                   out / f"{rule}_{transport}.mcap")
             for rule in RULES for transport in ("inprocess", "zenoh")}
 
 
@@ -69,23 +75,31 @@ def test_zenoh_and_inprocess_give_identical_records(runs, short, rule: str) -> N
     # same instants to the nanosecond, agents, conditions, norms, scheduled instants, details
     assert ev_a == ev_b
     ms_a, ms_b = typed(a.path, sc.n_agents, "message"), typed(b.path, sc.n_agents, "message")
-    assert all(type(m) is MessageRecord for m in ms_a) and len(ms_a) > 5000
+    assert all(type(m) is MessageRecord for m in ms_a) and len(ms_a) > 4000
     assert ms_a == ms_b
     assert a.agents == b.agents and a.settling == b.settling
     # and the whole recorded content: every message, event, state sample and D(t), byte for byte
     assert raw_messages(a.path) == raw_messages(b.path)
 
 
+#: The horizons of the determinism test's own runs: the observer transient under way, hundreds
+#: of ST events (746 in 2 ms), 10 ET checks of every agent (a run repeated gives the same log
+#: however long it is; three short runs cost less than two of `SHORT`).
+SEEDED = {"st": 0.002, "et": 0.01}
+
+
 @pytest.mark.parametrize("rule", RULES)
-def test_same_seed_gives_the_same_log_content_and_another_seed_does_not(runs, short, tmp_path,
+def test_same_seed_gives_the_same_log_content_and_another_seed_does_not(short, tmp_path,
                                                                         rule: str) -> None:
     sc, dz = short
-    first = raw_messages(runs[rule, "inprocess"].path)
+    sc = sc.with_overrides(horizon=SEEDED[rule])
+    first = run(sc, dz, rule, "inprocess", tmp_path / "first.mcap")
     again = run(sc, dz, rule, "inprocess", tmp_path / "again.mcap")
-    assert raw_messages(again.path) == first
-    assert again.tallies == runs[rule, "inprocess"].tallies
+    assert raw_messages(again.path) == raw_messages(first.path)
+    assert again.tallies == first.tallies
+    assert first.total_triggers > (500 if rule == "st" else 40)
     other = run(sc.with_overrides(seed=1), dz, rule, "inprocess", tmp_path / "seed1.mcap")
-    assert raw_messages(other.path) != first     # the comparison above can tell runs apart
+    assert raw_messages(other.path) != raw_messages(first.path)   # the comparison can tell runs apart
 
 
 # ---------------------------------------------------------------------- what the messages are
@@ -171,7 +185,7 @@ def test_log_has_summary_statistics_and_metadata(runs, short) -> None:
     for a in res.agents:
         assert by_topic[f"/agent_{a['id']}/message"] == a["messages"]["sent"]
         assert by_topic[f"/agent_{a['id']}/event"] == a["triggers"]["total"] + 1   # + the t = 0 sample
-    grid = int(round(SHORT / sc.record_period)) + 1
+    grid = int(round(SHORT_ST / sc.record_period)) + 1
     assert by_topic["/formation"] == grid
     assert all(by_topic[f"/agent_{i}/state"] == grid for i in range(1, sc.n_agents + 1))
     meta = logread.metadata(res.path)
@@ -181,7 +195,7 @@ def test_log_has_summary_statistics_and_metadata(runs, short) -> None:
     assert logread.run_rule({"strategy": "et"}) == "et"          # the name in older logs
     assert meta["run_info"]["transport"] == "zenoh" and meta["run_info"]["completed"] is True
     assert meta["run_info"]["run_id"] == res.run_id
-    assert meta["run_info"]["virtual_time_reached_s"] == pytest.approx(SHORT)
+    assert meta["run_info"]["virtual_time_reached_s"] == pytest.approx(SHORT_ST)
     assert np.allclose(meta["design"]["K"], [[2.1879, 0, -0.0947], [0, 2.1818, 0], [-0.0947, 0, 2.1797]],
                        atol=3e-4)
 

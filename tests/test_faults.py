@@ -20,12 +20,13 @@ from orchestrator.errors import RunError
 from orchestrator.simulation import RunOptions, ZenohOptions
 from orchestrator.swarm import zenoh as zenoh_swarm
 
-from procs import alive, children
+from procs import alive, children, popen
 
 ROOT = Path(__file__).resolve().parent.parent
-#: The horizon of the short runs compared with an in-process run: ST has 996 events by 5 ms (the
-#: observer transient), ET 500 checks by 50 ms (5 windows; agents busy for a second over Zenoh).
-SHORT = {"st": 0.005, "et": 0.05}
+#: The horizon of the short runs compared with an in-process run: ST has 746 events by 2 ms (the
+#: observer transient; about 6 ms of CPU each over Zenoh), ET 500 checks by 50 ms (5 windows;
+#: agents busy for a second over Zenoh).
+SHORT = {"st": 0.002, "et": 0.05}
 
 
 def run(sc, dz, rule: str, transport: str, path: Path, on_start=None, **zenoh) -> simulation.RunResult:
@@ -140,30 +141,51 @@ def test_agent_killed_or_hung_fails_the_run_naming_it(paper, tmp_path, sig) -> N
 
 
 def _start_cli(tmp_path: Path) -> subprocess.Popen:
-    return subprocess.Popen(
+    return popen(
         [sys.executable, "-m", "orchestrator", "run", "--rule", "st", "--out", str(tmp_path),
          "--no-progress"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_agents(proc: subprocess.Popen, n: int = 8, limit: float = 60.0) -> list[int]:
-    """The agents (and their launcher) of a CLI run, once the run is under way."""
+def _wait_agents(proc: subprocess.Popen, n: int = 8, limit: float = 60.0) -> None:
+    """Until the agents (and their launcher) of a CLI run are up."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < limit:
-        kids = descendants(proc.pid)
-        if len(kids) >= n + 1:
-            time.sleep(1.0)  # into the run: hundreds of events
-            return descendants(proc.pid)
+        if len(descendants(proc.pid)) >= n + 1:
+            return
         if proc.poll() is not None:
             raise AssertionError(f"the orchestrator exited with {proc.returncode}: {proc.communicate()}")
         time.sleep(0.05)
     raise AssertionError("the agents did not start")
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_interrupted_orchestrator_stops_agents_and_finishes_the_log(tmp_path, sig, code) -> None:
-    proc = _start_cli(tmp_path)
+@pytest.fixture(scope="module")
+def cli_runs(tmp_path_factory) -> dict[str, tuple[subprocess.Popen, Path]]:
+    """Three `run` commands (the paper's 8 agents over Zenoh, its whole horizon: a minute of wall
+    time and more), by the name of the signal a test below stops one with: each with its --out.
+    Started at once, so that their start-ups overlap; each under way (its agents up, then a
+    second into the run: hundreds of events) before any is stopped."""
+    procs: dict[str, tuple[subprocess.Popen, Path]] = {}
     try:
-        kids = _wait_agents(proc)
+        for name in ("SIGINT", "SIGTERM", "SIGKILL"):
+            out = tmp_path_factory.mktemp(f"cli_{name}")
+            procs[name] = (_start_cli(out), out)
+        for proc, _ in procs.values():
+            _wait_agents(proc)
+        time.sleep(1.0)  # into the run
+        yield procs
+    finally:
+        for proc, _ in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupted_orchestrator_stops_agents_and_finishes_the_log(cli_runs, sig, code) -> None:
+    proc, out = cli_runs[sig.name]
+    try:
+        kids = descendants(proc.pid)
+        assert proc.poll() is None and len(kids) >= 9
         proc.send_signal(sig)
         t0 = time.monotonic()
         _, err = proc.communicate(timeout=120)   # a safety net: idle, it takes under a second
@@ -174,19 +196,20 @@ def test_interrupted_orchestrator_stops_agents_and_finishes_the_log(tmp_path, si
     assert proc.returncode == code, err
     assert "Traceback" not in err
     wait_gone(kids, HEADROOM * CLOSE_S - (time.monotonic() - t0))   # 0.3 s when idle
-    log = tmp_path / "paper_st_seed0.mcap"
+    log = out / "paper_st_seed0.mcap"
     assert logread.has_summary(log)
     assert [r["message"] for r in error_records(log)] == ["interrupted"]
     assert logread.tallies(log)["totals"]["triggers"] > 0
     assert logread.metadata(log)["run_info"]["completed"] is False
 
 
-def test_agents_exit_on_their_own_when_the_orchestrator_is_killed(tmp_path) -> None:
+def test_agents_exit_on_their_own_when_the_orchestrator_is_killed(cli_runs) -> None:
     from agent.process import ROUTER_CHECK_S
 
-    proc = _start_cli(tmp_path)
+    proc, _ = cli_runs["SIGKILL"]
     try:
-        kids = _wait_agents(proc)
+        kids = descendants(proc.pid)
+        assert proc.poll() is None
     finally:
         proc.kill()
         proc.communicate(timeout=30)
@@ -195,28 +218,33 @@ def test_agents_exit_on_their_own_when_the_orchestrator_is_killed(tmp_path) -> N
     wait_gone(kids, HEADROOM * 2 * ROUTER_CHECK_S)
 
 
-def test_connect_to_nothing_fails_at_once(tmp_path) -> None:
-    """No router at the endpoint: exit 1 with one line at once (0.9 s when idle, Python's start
-    included), not after the 60 s start-up timeout."""
+def test_connect_to_nothing_fails_at_once(tmp_path, capsys) -> None:
+    """No router at the endpoint: exit 1 with one line at once, not after the 60 s start-up
+    timeout (the command's `cli.main` in this process: an interpreter's start adds nothing to
+    what is tested)."""
+    from orchestrator.cli import main
+
     port = zenoh_swarm.free_port()   # nothing listens there
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "orchestrator", "run", "--rule", "st", "--horizon", "0.01",
-                        "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path), "--no-progress",
-                        "--start-timeout", "60"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    code = main(["run", "--rule", "st", "--horizon", "0.01", "--connect", f"tcp/127.0.0.1:{port}",
+                 "--out", str(tmp_path), "--no-progress", "--start-timeout", "60"])
     took = time.monotonic() - t0
-    assert r.returncode == 1
-    assert f"tcp/127.0.0.1:{port}" in r.stderr and "cannot connect" in r.stderr
-    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert f"tcp/127.0.0.1:{port}" in err and "cannot connect" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert took < 10.0, took
 
 
-def test_a_busy_port_is_avoided(paper, reference, tmp_path, monkeypatch) -> None:
+def test_a_busy_port_is_avoided(paper, tmp_path, monkeypatch) -> None:
     """The first free port the swarm is handed is taken by the time it binds: it takes another,
-    and the run records what the in-process run records."""
+    and the run records what the in-process run records. (ET over 5 ms, 5 checks of every agent:
+    the port is chosen before the run starts, so a longer run would show nothing more.)"""
     import socket
 
     sc, dz = paper
+    sc = sc.with_overrides(horizon=0.005)
+    ref = run(sc, dz, "et", "inprocess", tmp_path / "inprocess.mcap").path
     busy = socket.socket()
     busy.bind(("127.0.0.1", 0))
     busy.listen()
@@ -231,14 +259,15 @@ def test_a_busy_port_is_avoided(paper, reference, tmp_path, monkeypatch) -> None
     monkeypatch.setattr(zenoh_swarm, "free_port", free_port)
     seen: dict[str, str] = {}
     try:
-        res = run(sc.with_overrides(horizon=SHORT["et"]), dz, "et", "zenoh", tmp_path / "p.mcap",
+        res = run(sc, dz, "et", "zenoh", tmp_path / "p.mcap",
                   on_start=lambda sw: seen.update(endpoint=sw.endpoint))
     finally:
         busy.close()
     assert handed[0] == busy_port and len(handed) == 2
     assert seen["endpoint"] == f"tcp/127.0.0.1:{handed[1]}"
     assert logread.has_summary(res.path)
-    assert raw_messages(res.path) == raw_messages(reference["et"])
+    assert len(raw_messages(ref)) > 1000
+    assert raw_messages(res.path) == raw_messages(ref)
 
 
 @pytest.mark.parametrize("rule", ["et", "st"])

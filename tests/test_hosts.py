@@ -29,11 +29,14 @@ from orchestrator.bench import hosts as hostbench, netns
 from orchestrator.errors import ScenarioError
 from orchestrator.simulation import RunOptions
 
-from procs import alive, children, load_factor
+from procs import alive, children, load_factor, popen
 
 ROOT = Path(__file__).resolve().parent.parent
-#: The paper scenario's horizon for the runs compared with an in-process run (1224 ST events).
-HORIZON = 0.02
+#: The paper scenario's horizon for the runs compared with an in-process run: 746 ST events and
+#: 3244 messages, the observer transient with its rounds of agents sampling together (the
+#: identity with the in-process run does not depend on the length; over Zenoh each event costs
+#: about 6 ms of CPU, the agents' and the orchestrator's).
+HORIZON = 0.002
 #: Zenoh's link lease of broker_config/*.json5: a host cut off is noticed this long after it
 #: last sent anything (its keep-alives go every lease / 4).
 LEASE_S = 3.0
@@ -310,23 +313,21 @@ def test_a_hosts_agents_killed_fail_the_run_at_once(net, tmp_path) -> None:
     h1, h2 = net.hosts[:2]
     hosts_ = [net.start(h1, host_args(endpoint, run_id, "1-4"), tmp_path / "h1.log"),
               net.start(h2, host_args(endpoint, run_id, "5-8"), tmp_path / "h2.log")]
-    orch = subprocess.Popen(orchestrator_cmd(tmp_path, run_id, "--listen", endpoint, horizon=1.5),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    orch = Watched(orchestrator_cmd(tmp_path, run_id, "--listen", endpoint, horizon=1.5))
     try:
-        wait_until(lambda: len(agents_of(hosts_[1].pid)) >= 4, 60, "host 2's agents")
-        time.sleep(2.0)              # the agents connect, Init, then a few hundred events
+        orch.wait_for("agents connected; running", 60)
+        time.sleep(1.0)              # Init, then a few hundred events
         victims = agents_of(hosts_[1].pid)
         assert len(victims) == 4
         t0 = time.monotonic()
         for pid in victims:
             os.kill(pid, signal.SIGKILL)
-        _, err = orch.communicate(timeout=30)
+        code = orch.wait(30)
         took = time.monotonic() - t0
     finally:
-        if orch.poll() is None:
-            orch.kill()
-            orch.communicate()
-    assert orch.returncode == 1, err
+        orch.stop()
+    err = orch.text()
+    assert code == 1, err
     lines = [ln for ln in err.strip().splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and "agents 5, 6, 7, 8 of host" in lines[0], err
     assert "Traceback" not in err
@@ -353,7 +354,7 @@ def test_with_authentication_a_client_without_credentials_is_refused(net, refere
     h1, h2, h3 = net.hosts
     procs: list[subprocess.Popen] = []
     try:
-        router = subprocess.Popen([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint,
+        router = popen([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint,
                                    "--credentials", str(users)], cwd=ROOT, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
         procs.append(router)
@@ -444,9 +445,10 @@ def test_killing_the_agent_launcher_fails_the_run_with_one_line(tmp_path) -> Non
     assert logread.has_summary(log) and logread.metadata(log)["run_info"]["completed"] is False
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def local_router():
-    """A router on a free port of 127.0.0.1 (this process), as `python -m orchestrator router`."""
+    """A router on a free port of 127.0.0.1 (this process), as `python -m orchestrator router`;
+    one for the module (each test's keys are its own)."""
     from orchestrator.launcher import free_port
     from orchestrator.router import Router
 
@@ -455,18 +457,42 @@ def local_router():
         yield endpoint, r
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -9)])
-def test_a_host_command_stopped_leaves_nothing(local_router, tmp_path, sig, code) -> None:
+STOPS = [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -9)]
+
+
+@pytest.fixture(scope="module")
+def waiting_hosts(local_router):
+    """A host command of agents 2, 5, 7 for each signal of `STOPS` (by its name), each of a run
+    of its own that never starts: started at once, so that their start-ups overlap, and each
+    with its agents up, connected and waiting for their orchestrator before any is stopped."""
+    endpoint, _ = local_router
+    hosts_: dict[str, subprocess.Popen] = {}
+    try:
+        for sig, _ in STOPS:
+            hosts_[sig.name] = popen(
+                [sys.executable, *host_args(endpoint, f"stop{int(sig)}", "2,5,7", "--start-timeout", "300")],
+                cwd=ROOT, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        for host in hosts_.values():
+            wait_until(lambda: len(agents_of(host.pid)) == 3, 60, "the host's agents")
+        time.sleep(0.5)                            # connected, waiting for their orchestrator
+        yield hosts_
+    finally:
+        for host in hosts_.values():
+            if host.poll() is None:
+                host.kill()
+            host.communicate()
+
+
+@pytest.mark.parametrize("sig, code", STOPS)
+def test_a_host_command_stopped_leaves_nothing(waiting_hosts, sig, code) -> None:
     """SIGINT and SIGTERM reach the host's agents (as SIGTERM: each closes its session); the
     command exits 130 / 143 once they are gone. Killed outright (SIGKILL), it cannot pass anything
     on, but its launcher sees its input close and exits, and the kernel stops the agents then."""
-    endpoint, _ = local_router
-    host = subprocess.Popen([sys.executable, *host_args(endpoint, "stoptest", "2,5,7")], cwd=ROOT,
-                            stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    host = waiting_hosts[sig.name]
     try:
-        wait_until(lambda: len(agents_of(host.pid)) == 3, 60, "the host's agents")
+        assert host.poll() is None, host.communicate()
+        assert len(agents_of(host.pid)) == 3
         procs = [*children(host.pid), *agents_of(host.pid)]
-        time.sleep(0.5)                            # connected, waiting for their orchestrator
         host.send_signal(sig)
         _, err = host.communicate(timeout=20)
     finally:
@@ -569,13 +595,17 @@ def test_host_and_router_options_are_checked() -> None:
         hosts.check_run_id("a/b")
 
 
-def test_a_router_on_a_busy_port_fails_with_one_line(local_router) -> None:
+def test_a_router_on_a_busy_port_fails_with_one_line(local_router, capsys) -> None:
+    """(The command's `cli.main` in this process: an interpreter's start adds nothing to what is
+    tested; the exit codes of the commands as processes are tested above.)"""
+    from orchestrator.cli import main
+
     endpoint, _ = local_router                    # taken by the fixture's router
-    r = subprocess.run([sys.executable, "-m", "orchestrator", "router", "--listen", endpoint],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 1, r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert f"cannot open the Zenoh router on {endpoint}" in r.stderr
+    code = main(["router", "--listen", endpoint])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert f"cannot open the Zenoh router on {endpoint}" in err
 
 
 def test_a_querier_is_waited_for_until_it_has_a_route(local_router) -> None:
