@@ -151,10 +151,13 @@ def test_count_without_summary_scans_with_a_warning(runs, capsys, tmp_path):
 
 def test_count_of_a_recorder_never_finished(tmp_path, capsys, monkeypatch):
     """A Recorder closed without finish(): the chunks written so far are counted by a scan.
-    (Chunks of 64 KiB instead of 1 MiB: the same few chunks of a tenth of the records.)"""
+    (Chunks of 64 KiB instead of 1 MiB: the same few chunks of a tenth of the records. A queue
+    of 512 makes the producer wait for the writer thread, so those chunks are surely written
+    before the file is closed under it, however the threads are scheduled.)"""
     from orchestrator.log import writer
 
     monkeypatch.setattr(writer, "CHUNK_SIZE", 64 * 1024)
+    monkeypatch.setattr(writer, "QUEUE_MAX", 512)
     path = tmp_path / "unfinished.mcap"
     rec = Recorder(path, 2, {"run": {"rule": "st", "conditions": ["55", "58"]}})
     for k in range(6_000):  # enough for a few chunks to reach the file
