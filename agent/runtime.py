@@ -88,14 +88,19 @@ class Runtime:
         """Run a `Grant` or `Schedule` object (`AT_ONCE`: they never wait for publications) as
         `steps` does, without a generator (in-process); its report."""
         try:
-            core = self._need_core()
-            if type(cmd) is wire.Grant:
-                core.grant(cmd.t_ns, cmd.cotriggered, self.net)
-            else:
-                core.schedule(cmd.t_ns, cmd.cotriggered, self.net)
-            return core.take_report()
+            return self._scheduled(cmd)
         except Exception as exc:
             return self._failure(exc)
+
+    def _scheduled(self, cmd: wire.Grant | wire.Schedule) -> wire.Report:
+        """A scheduled rule's `Grant` or `Schedule` run to its report (the one place for both
+        `_dispatch` and `run_at_once`)."""
+        core = self._need_core()
+        if type(cmd) is wire.Grant:
+            core.grant(cmd.t_ns, cmd.cotriggered, self.net)
+        else:
+            core.schedule(cmd.t_ns, cmd.cotriggered, self.net)
+        return core.take_report()
 
     def _failure(self, exc: Exception) -> wire.Report:
         """The error report of a command that raised ``exc``."""
@@ -118,10 +123,8 @@ class Runtime:
         return self.core
 
     def _dispatch(self, cmd: wire.Message) -> Steps:
-        if type(cmd) is wire.Grant:   # the scheduled rules' commands first: most of a run's
-            core = self._need_core()
-            core.grant(cmd.t_ns, cmd.cotriggered, self.net)
-            return core.take_report()
+        if type(cmd) in AT_ONCE:   # the scheduled rules' commands first: most of a run's
+            return self._scheduled(cmd)
         if isinstance(cmd, wire.Init):
             cfg = AgentConfig.from_wire(cmd.config)
             if cfg.agent_id != self.agent_id or cfg.run != self.run:
@@ -134,9 +137,7 @@ class Runtime:
                 run=self.run, agent=self.agent_id, error=None, culprit=-1, next_ns=-1,
                 events=[], messages=[], telemetry=[])
         core = self._need_core()
-        if isinstance(cmd, wire.Schedule):
-            core.schedule(cmd.t_ns, cmd.cotriggered, self.net)
-        elif isinstance(cmd, wire.Window):
+        if isinstance(cmd, wire.Window):
             if core.mode != "monitored":
                 raise AgentError(f"agent {self.agent_id}: monitoring window for a {core.mode} rule")
             for t in core.checks(cmd.t0_ns, cmd.t1_ns):
